@@ -1,0 +1,94 @@
+"""The protocol every environment adapter meets (layer 1: NumPy and plain Python, no JAX).
+
+An adapter is a gymnasium-style environment whose observation is the model's state array and
+whose ``info`` dict carries what the data generator, the evaluator and the teachers need:
+
+``info`` keys, on ``reset`` and on every ``step``:
+    ``task``            str: the task description (the model's task token).
+    ``expert_action``   the expert's action for the state just returned (int, or an int array
+                        for multi-discrete actions); ``None`` once the episode has ended.
+    ``hindsight``       ``Feedback`` on the action just taken (compared with the expert's action
+                        at the previous state), or ``None`` (always ``None`` after ``reset``).
+    ``foresight``       ``Feedback`` guiding the next action (from ``expert_action``), or ``None``.
+    ``success``         bool: the task is completed.
+``info`` keys on ``reset`` only:
+    ``expert_length``   int or ``None``: the expert's episode length L* from this seed, for the
+                        path-weighted return ``r * L* / max(L, L*)``.
+
+Each environment package exposes an ``EnvSpec`` (below) named ``SPEC`` that tells the rest of
+the project how to build the environment, its sub-optimal data-collection agent and its
+language.
+"""
+from __future__ import annotations
+
+import dataclasses
+from pathlib import Path
+from typing import Any, Callable, Mapping, Protocol
+
+import numpy as np
+
+
+@dataclasses.dataclass(frozen=True)
+class Feedback:
+    """One piece of language feedback before it is worded: a template key and its slot values."""
+
+    key: str
+    slots: Mapping[str, str] = dataclasses.field(default_factory=dict)
+
+    def __hash__(self) -> int:  # slots is a dict; hash by its sorted items
+        return hash((self.key, tuple(sorted(self.slots.items()))))
+
+
+class BehaviourPolicy(Protocol):
+    """The sub-optimal data-collection agent: the expert plus perturbations.
+
+    ``reset`` is called after each ``env.reset``; ``act`` returns the action to take given the
+    latest ``info`` (which holds the expert's action). ``perturbed`` tells whether the last
+    action returned by ``act`` deviated from the expert on purpose.
+    """
+
+    perturbed: bool
+
+    def reset(self, rng: np.random.Generator) -> None: ...
+
+    def act(self, env: Any, info: Mapping[str, Any], rng: np.random.Generator) -> Any: ...
+
+
+@dataclasses.dataclass(frozen=True)
+class TaskSet:
+    """A named group of tasks: the keyword arguments that make the environment draw from them."""
+
+    name: str
+    env_kwargs: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+
+@dataclasses.dataclass(frozen=True)
+class EnvSpec:
+    """What the project needs to know about one environment.
+
+    Attributes:
+      name: registry name, e.g. ``"messenger"``.
+      make_env: ``make_env(**env_kwargs) -> env`` (gymnasium-style, see the module docstring).
+      make_behaviour: ``make_behaviour(**kwargs) -> BehaviourPolicy`` for data collection.
+      pool_path: the shipped paraphrase-pool JSON file (see ``envs.language``).
+      disturb: ``disturb(feedback, rng) -> Feedback``: the disturbed-feedback ablation's rule.
+      action_heads: number of classes of each categorical action head.
+      state_shape, state_dtype: shape and dtype of one observation.
+      max_episode_steps: the evaluation episode cap.
+      return_scale: returns-to-go are divided by this.
+      target_return: the return-to-go the agent is conditioned on at evaluation (raw units).
+      tasks: named task sets: ``rq1`` (seen tasks), ``rq2_pretrain``, ``rq2_adapt`` (unseen task).
+    """
+
+    name: str
+    make_env: Callable[..., Any]
+    make_behaviour: Callable[..., BehaviourPolicy]
+    pool_path: Path
+    disturb: Callable[[Feedback, np.random.Generator], Feedback]
+    action_heads: tuple[int, ...]
+    state_shape: tuple[int, ...]
+    state_dtype: str
+    max_episode_steps: int
+    return_scale: float
+    target_return: float
+    tasks: Mapping[str, TaskSet]
