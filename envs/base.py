@@ -14,6 +14,14 @@ whose ``info`` dict carries what the data generator, the evaluator and the teach
 ``info`` keys on ``reset`` only:
     ``expert_length``   int or ``None``: the expert's episode length L* from this seed, for the
                         path-weighted return ``r * L* / max(L, L*)``.
+Optional ``info`` keys:
+    ``summary``         str: a short text summary of the true state, for an LLM teacher.
+    ``admissible``      int array (M, n_heads): the structured actions that are legal now; the
+                        evaluator then picks the admissible row the action heads score highest.
+    ``observation_text`` str: where ``EnvSpec.observation_text`` is set, the text observation;
+                        the core embeds it and gives it to the model beside the state array.
+Optional methods: ``render_text() -> str`` (a text picture of the state, for live teaching),
+``action_text(action) -> str`` (an action in words).
 
 Each environment package exposes an ``EnvSpec`` (below) named ``SPEC`` that tells the rest of
 the project how to build the environment, its sub-optimal data-collection agent and its
@@ -78,6 +86,8 @@ class EnvSpec:
       return_scale: returns-to-go are divided by this.
       target_return: the return-to-go the agent is conditioned on at evaluation (raw units).
       tasks: named task sets: ``rq1`` (seen tasks), ``rq2_pretrain``, ``rq2_adapt`` (unseen task).
+      action_description: the action space in words (for an LLM teacher's prompt).
+      observation_text: the environment also gives a text observation (``info["observation_text"]``).
     """
 
     name: str
@@ -92,3 +102,5 @@ class EnvSpec:
     return_scale: float
     target_return: float
     tasks: Mapping[str, TaskSet]
+    action_description: str = ""
+    observation_text: bool = False
