@@ -36,6 +36,7 @@ from envs.base import Feedback
 KINDS = ("hindsight", "foresight")
 SPLITS = ("train", "validation", "test")
 DEFAULT_SPLIT = {"train": 0.8, "validation": 0.1, "test": 0.1}
+FORMAT_VERSION = 1
 
 # The training-language settings. "none" is silence; "template_*" use the hand-written template;
 # "pool_*" sample a paraphrase of the template from the pool; h / f / hf pick the parts.
@@ -115,6 +116,11 @@ class Pool:
         if split not in SPLITS:
             raise ValueError(f"unknown split {split!r}; choose one of {SPLITS}")
         part = self._get(feedback).part(split)
+        if not part:  # only possible when the file gives this split a fraction of 0
+            raise ValueError(
+                f"the {split} part of template {feedback.key!r} in {self.path} is empty (its "
+                f"split fraction is {self.split[split]}); give that split a fraction above 0"
+            )
         return part[int(rng.integers(len(part)))].format_map(dict(feedback.slots))
 
 
@@ -125,6 +131,10 @@ def load_pool(path: str | Path) -> Pool:
         raw = json.loads(path.read_text(encoding="utf-8"), object_pairs_hook=_reject_duplicate_keys)
     except FileNotFoundError:
         raise PoolError(f"pool file {path} does not exist") from None
+    except IsADirectoryError:
+        raise PoolError(f"pool file {path} is a directory; pass the pool's JSON file") from None
+    except UnicodeDecodeError as err:
+        raise PoolError(f"pool file {path} is not UTF-8 text: {err}; save it as UTF-8") from None
     except PoolError as err:
         raise PoolError(f"{path}: {err}") from None
     except json.JSONDecodeError as err:
@@ -153,9 +163,19 @@ def parse_pool(raw: Mapping, source: str = "<pool>") -> Pool:
     templates_raw = raw.get("templates")
     if not isinstance(templates_raw, Mapping) or not templates_raw:
         raise fail("'templates' must be a non-empty object of template key -> entry")
-    split = dict(raw.get("split", DEFAULT_SPLIT))
-    if set(split) != set(SPLITS) or abs(sum(split.values()) - 1.0) > 1e-6 or min(split.values()) < 0:
-        raise fail(f"'split' must give non-negative fractions for {SPLITS} that sum to 1, got {split}")
+    version = raw.get("format_version", FORMAT_VERSION)
+    if version != FORMAT_VERSION:
+        raise fail(f"format_version {version!r} is not supported; this code reads version {FORMAT_VERSION}")
+    split = raw.get("split", DEFAULT_SPLIT)
+    if (
+        not isinstance(split, Mapping)
+        or set(split) != set(SPLITS)
+        or not all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in split.values())
+        or abs(sum(split.values()) - 1.0) > 1e-6
+        or min(split.values()) < 0
+    ):
+        raise fail(f"'split' must give non-negative fractions for {SPLITS} that sum to 1, got {split!r}")
+    split = {name: float(split[name]) for name in SPLITS}
     templates = {}
     for key, entry in templates_raw.items():
         where = f"template {key!r}"

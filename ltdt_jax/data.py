@@ -1,0 +1,270 @@
+"""The trajectory-set format: fixed-length padded NumPy arrays in a directory, written atomically.
+
+A dataset directory holds one ``.npy`` file per array and ``meta.json``:
+
+    states        [N, T, *S]   any dtype (float vectors, uint8 images, int tile ids)
+    actions       [N, T, A]    int32 class ids per head (or float32 for continuous actions)
+    rewards       [N, T]       float32, the reward received after each step's action
+    valid         [N, T]       bool, true on real steps (padding is at the end of each row)
+    task_ids      [N]          int32 rows of ``task_table``
+    task_table    [M, D]       float32 sentence embeddings of the task descriptions
+    lang_ids      [N, T]       int32 rows of ``lang_table`` (the feedback at each step)
+    lang_table    [U, D]       float32 embeddings: each distinct sentence is embedded once
+    obs_text_ids  [N, T]       int32 rows of ``lang_table`` (optional: text observations)
+    state_mean, state_std      float32 normalisation statistics of the states (of the rendered
+                               images, for tile-id views)
+
+``meta.json`` holds the sentence and task texts, the environment, language setting, embedding
+model, generator configuration and seeds, expert lengths where known, the schema version, and the
+shape, dtype and SHA-256 of every array. ``load_dataset`` checks all of them and raises a
+``DatasetError`` that names the file, the field and what is wrong.
+"""
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import shutil
+import uuid
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+SCHEMA_VERSION = 1
+REQUIRED = ("states", "actions", "rewards", "valid", "task_ids", "task_table", "lang_ids",
+            "lang_table", "state_mean", "state_std")
+OPTIONAL = ("obs_text_ids",)
+
+
+class DatasetError(ValueError):
+    """A dataset on disk is missing, corrupt or does not fit; the message says which and why."""
+
+
+@dataclasses.dataclass
+class Dataset:
+    states: np.ndarray
+    actions: np.ndarray
+    rewards: np.ndarray
+    valid: np.ndarray
+    task_ids: np.ndarray
+    task_table: np.ndarray
+    lang_ids: np.ndarray
+    lang_table: np.ndarray
+    state_mean: np.ndarray
+    state_std: np.ndarray
+    sentences: list[str]
+    tasks: list[str]
+    meta: dict[str, Any]
+    obs_text_ids: np.ndarray | None = None
+
+    @property
+    def num_trajectories(self) -> int:
+        return self.states.shape[0]
+
+    @property
+    def max_length(self) -> int:
+        return self.states.shape[1]
+
+    @property
+    def lengths(self) -> np.ndarray:
+        return self.valid.sum(1)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        out = {name: getattr(self, name) for name in REQUIRED}
+        if self.obs_text_ids is not None:
+            out["obs_text_ids"] = self.obs_text_ids
+        return out
+
+    def validate(self, where: str = "dataset") -> None:
+        """Cross-field consistency; raises ``DatasetError``."""
+
+        def fail(field, msg):
+            raise DatasetError(f"{where}: field {field!r}: {msg}")
+
+        N, T = self.valid.shape
+        for name in ("states", "actions", "rewards", "lang_ids", "obs_text_ids"):
+            arr = getattr(self, name)
+            if arr is not None and arr.shape[:2] != (N, T):
+                fail(name, f"leading shape {arr.shape[:2]} differs from valid's {(N, T)}")
+        if self.actions.ndim != 3:
+            fail("actions", f"must be [N, T, A], got shape {self.actions.shape}")
+        if self.task_ids.shape != (N,):
+            fail("task_ids", f"shape {self.task_ids.shape}, expected {(N,)}")
+        if self.valid.dtype != np.bool_:
+            fail("valid", f"dtype {self.valid.dtype}, expected bool")
+        # Each row is a prefix of real steps followed by padding.
+        lengths = self.valid.sum(1)
+        if not np.array_equal(self.valid, np.arange(T)[None] < lengths[:, None]):
+            fail("valid", "each row must be real steps followed only by padding")
+        if (lengths == 0).any():
+            fail("valid", f"trajectory {int(np.argmin(lengths))} has no steps")
+        for ids, table in (("lang_ids", "lang_table"), ("obs_text_ids", "lang_table"), ("task_ids", "task_table")):
+            arr = getattr(self, ids)
+            if arr is None:
+                continue
+            rows = getattr(self, table).shape[0]
+            if arr.size and (arr.min() < 0 or arr.max() >= rows):
+                fail(ids, f"ids must lie in [0, {rows}) (rows of {table}), found [{arr.min()}, {arr.max()}]")
+        if self.lang_table.shape[1] != self.task_table.shape[1]:
+            fail("task_table", f"width {self.task_table.shape[1]} differs from lang_table's {self.lang_table.shape[1]}")
+        if len(self.sentences) != self.lang_table.shape[0]:
+            fail("sentences", f"{len(self.sentences)} texts for {self.lang_table.shape[0]} lang_table rows")
+        if len(self.tasks) != self.task_table.shape[0]:
+            fail("tasks", f"{len(self.tasks)} texts for {self.task_table.shape[0]} task_table rows")
+        if not np.all(np.isfinite(self.state_std)) or (self.state_std <= 0).any():
+            fail("state_std", "must be finite and positive")
+
+
+def returns_to_go(rewards: np.ndarray, valid: np.ndarray, scale: float) -> np.ndarray:
+    """Undiscounted suffix sums of the rewards of real steps, divided by ``scale``: [N, T]."""
+    r = np.where(valid, rewards, 0.0).astype(np.float64)
+    return (np.flip(np.cumsum(np.flip(r, 1), 1), 1) / scale).astype(np.float32)
+
+
+def vector_state_stats(states: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-feature mean and std over real steps (std + 1e-6, so constant features are safe)."""
+    x = states[valid].astype(np.float64)
+    return x.mean(0).astype(np.float32), (x.std(0) + 1e-6).astype(np.float32)
+
+
+def tile_image_stats(tile_ids: np.ndarray, valid: np.ndarray, atlas: np.ndarray):
+    """Per-pixel mean and std of the images rendered from tile-id views, without rendering them.
+
+    The pixel at view cell (v, w) is ``atlas[id]`` for that cell's id, so its moments are the
+    atlas sprites weighted by the histogram of ids at that cell.
+    """
+    ids = tile_ids[valid]  # [n, V, W]
+    num_tiles, P = atlas.shape[0], atlas.shape[1]
+    V, W = ids.shape[1:]
+    a = atlas.astype(np.float64)
+    mean = np.zeros((V, P, W, P, a.shape[-1]))
+    second = np.zeros_like(mean)
+    for v in range(V):
+        for w in range(W):
+            freq = np.bincount(ids[:, v, w].astype(np.int64), minlength=num_tiles) / len(ids)
+            mean[v, :, w] = np.einsum("t,tpqc->pqc", freq, a)
+            second[v, :, w] = np.einsum("t,tpqc->pqc", freq, a**2)
+    std = np.sqrt(np.maximum(second - mean**2, 0)) + 1e-6
+    shape = (V * P, W * P, a.shape[-1])
+    return mean.reshape(shape).astype(np.float32), std.reshape(shape).astype(np.float32)
+
+
+def _sha256(path: Path) -> str:
+    h = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def write_dataset(dataset: Dataset, path: str | os.PathLike, overwrite: bool = False) -> Path:
+    """Write atomically: into a temporary sibling directory, then rename it to ``path``."""
+    path = Path(path)
+    dataset.validate(str(path))
+    if path.exists() and not overwrite:
+        raise FileExistsError(f"dataset {path} already exists; pass overwrite=True to replace it")
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.parent / f".{path.name}.tmp-{uuid.uuid4().hex[:8]}"
+    tmp.mkdir()
+    try:
+        entries = {}
+        for name, arr in dataset.arrays().items():
+            file = tmp / f"{name}.npy"
+            np.save(file, np.ascontiguousarray(arr), allow_pickle=False)
+            entries[name] = {"shape": list(arr.shape), "dtype": str(arr.dtype), "sha256": _sha256(file)}
+        meta = dict(dataset.meta, schema_version=SCHEMA_VERSION, arrays=entries)
+        (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
+        (tmp / "texts.json").write_text(json.dumps({"sentences": dataset.sentences, "tasks": dataset.tasks}))
+        if path.exists():  # swap in the new directory, then drop the old one
+            old = path.parent / f".{path.name}.old-{uuid.uuid4().hex[:8]}"
+            os.rename(path, old)
+            os.rename(tmp, path)
+            shutil.rmtree(old)
+        else:
+            os.rename(tmp, path)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return path
+
+
+def load_dataset(path: str | os.PathLike, verify_checksums: bool = True) -> Dataset:
+    """Read and validate a dataset directory; every problem raises ``DatasetError``."""
+    path = Path(path)
+    meta_file = path / "meta.json"
+    if not meta_file.is_file():
+        raise DatasetError(f"{path} is not a dataset: {meta_file} is missing")
+    try:
+        meta = json.loads(meta_file.read_text())
+        texts = json.loads((path / "texts.json").read_text())
+    except (OSError, json.JSONDecodeError) as err:
+        raise DatasetError(f"{path}: cannot read meta.json / texts.json: {err}") from None
+    version = meta.get("schema_version")
+    if version != SCHEMA_VERSION:
+        raise DatasetError(
+            f"{meta_file}: schema_version {version!r}, this code reads {SCHEMA_VERSION}; "
+            "regenerate the dataset with this version"
+        )
+    entries = meta.get("arrays", {})
+    arrays = {}
+    for name in REQUIRED + OPTIONAL:
+        if name not in entries:
+            if name in REQUIRED:
+                raise DatasetError(f"{meta_file}: field {name!r} is missing from 'arrays'")
+            continue
+        file = path / f"{name}.npy"
+        entry = entries[name]
+        if not file.is_file():
+            raise DatasetError(f"{file}: field {name!r}: file is missing")
+        if verify_checksums and _sha256(file) != entry["sha256"]:
+            raise DatasetError(f"{file}: field {name!r}: checksum mismatch (file corrupt or edited)")
+        try:
+            arr = np.load(file, allow_pickle=False)
+        except Exception as err:  # numpy raises several types for a damaged file
+            raise DatasetError(f"{file}: field {name!r}: cannot be read: {err}") from None
+        if list(arr.shape) != entry["shape"] or str(arr.dtype) != entry["dtype"]:
+            raise DatasetError(
+                f"{file}: field {name!r}: shape {arr.shape} dtype {arr.dtype}, but meta.json says "
+                f"shape {tuple(entry['shape'])} dtype {entry['dtype']}"
+            )
+        arrays[name] = arr
+    meta = {k: v for k, v in meta.items() if k != "arrays"}
+    dataset = Dataset(**arrays, sentences=texts["sentences"], tasks=texts["tasks"], meta=meta)
+    dataset.validate(str(path))
+    return dataset
+
+
+def check_compatible(dataset: Dataset, cfg, where: str = "dataset") -> None:
+    """Refuse a dataset that does not fit a ``ModelConfig``, saying which part differs."""
+    state_shape = tuple(dataset.states.shape[2:])
+    if state_shape != tuple(cfg.state_shape):
+        raise DatasetError(f"{where}: states have shape {state_shape}, the model expects {tuple(cfg.state_shape)}")
+    if dataset.actions.shape[2] != cfg.action_width:
+        raise DatasetError(
+            f"{where}: actions have {dataset.actions.shape[2]} components, the model expects {cfg.action_width}"
+        )
+    if cfg.action_heads:
+        real = dataset.actions[dataset.valid]
+        for i, n in enumerate(cfg.action_heads):
+            if real[:, i].size and (real[:, i].min() < 0 or real[:, i].max() >= n):
+                raise DatasetError(
+                    f"{where}: action head {i} has ids in [{real[:, i].min()}, {real[:, i].max()}], "
+                    f"the model has {n} classes"
+                )
+    if dataset.lang_table.shape[1] != cfg.lang_dim:
+        raise DatasetError(
+            f"{where}: sentence embeddings are {dataset.lang_table.shape[1]}-d, the model expects "
+            f"{cfg.lang_dim} (embedding model {dataset.meta.get('embedding_model')!r})"
+        )
+    if cfg.obs_text and dataset.obs_text_ids is None:
+        raise DatasetError(f"{where}: the model reads text observations but the dataset has no obs_text_ids")
+
+
+def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None) -> Mapping[str, np.ndarray]:
+    """The ``stats`` the model reads: state mean/std and, for tile views, the sprite atlas."""
+    stats = {"mean": dataset.state_mean, "std": dataset.state_std}
+    if atlas is not None:
+        stats["atlas"] = atlas
+    return stats

@@ -1,0 +1,220 @@
+"""Batched online evaluation: S trained seeds x E episodes stepped together.
+
+Environments are NumPy (gymnasium-style ``reset(seed)`` / ``step(action)``); the policy is one
+jitted, vmapped call per time step for all S x E of them, over a fixed-shape context buffer of
+the last K steps (right-aligned, left-padded), so it compiles once. Finished episodes are masked,
+not removed. The return-to-go starts at ``target_return / return_scale`` and drops by
+``reward / return_scale`` after each step, as in the Decision Transformer.
+
+A teacher (``ltdt_jax.teachers``) supplies each step's language; its sentences are embedded in
+one batch per step through the encoder's cache.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from typing import Any, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from envs.registry import get_spec
+from ltdt_jax import model as ltdt_model
+from ltdt_jax.config import ModelConfig
+
+# Two-sided 95% Student-t quantiles for small numbers of runs (df = n - 1); 1.96 beyond.
+_T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262,
+        10: 2.228, 12: 2.179, 15: 2.131, 20: 2.086, 25: 2.060, 30: 2.042}
+
+
+def t95(df: int) -> float:
+    if df <= 0:
+        return float("nan")
+    keys = [k for k in sorted(_T95) if k <= df]
+    return _T95[keys[-1]] if df <= 30 else 1.96
+
+
+def summarise(values: Sequence[float]) -> dict[str, float]:
+    """Mean, sample standard deviation and the 95% confidence half-width of the mean."""
+    x = np.asarray(values, np.float64)
+    n = len(x)
+    std = float(x.std(ddof=1)) if n > 1 else 0.0
+    return {"mean": float(x.mean()) if n else float("nan"), "std": std,
+            "ci95": t95(n - 1) * std / math.sqrt(n) if n > 1 else float("nan"), "n": n}
+
+
+class ModelPolicy:
+    """The LTDT agents of S seeds: one jitted call maps contexts [S, E, K, ...] to actions."""
+
+    def __init__(self, model_cfg: ModelConfig, params: Any, stats: Mapping[str, np.ndarray]):
+        self.cfg = model_cfg
+        self.params = params
+        self.stats = {k: jnp.asarray(v) for k, v in stats.items()}
+        self.num_agents = int(jax.tree_util.tree_leaves(params)[0].shape[0])
+
+        def logits_one_agent(p, context, stats):
+            out = ltdt_model.apply(p, model_cfg, context, stats, train=False)
+            return [l[:, -1] for l in out["logits"]] if model_cfg.action_heads else out["action"][:, -1]
+
+        self._logits = jax.jit(jax.vmap(logits_one_agent, in_axes=(0, 0, None)))
+
+    def logits(self, context: Mapping[str, np.ndarray]):
+        return self._logits(self.params, {k: jnp.asarray(v) for k, v in context.items()}, self.stats)
+
+    def __call__(self, context: Mapping[str, np.ndarray], infos: Sequence[Mapping]) -> np.ndarray:
+        out = self.logits(context)
+        if not self.cfg.action_heads:
+            return np.asarray(out).reshape(len(infos), -1)
+        heads = [np.asarray(jax.nn.log_softmax(l)).reshape(len(infos), -1) for l in out]  # [B, n_h]
+        actions = np.stack([h.argmax(-1) for h in heads], 1)
+        for b, info in enumerate(infos):
+            admissible = info.get("admissible")
+            if admissible is not None and len(admissible):
+                # Score every legal structured action by its heads' summed log-probabilities.
+                rows = np.asarray(admissible)
+                score = sum(heads[i][b, rows[:, i]] for i in range(len(heads)))
+                actions[b] = rows[int(np.argmax(score))]
+        return actions
+
+
+class ExpertPolicy:
+    """Replays the environment's expert action (for checking the evaluator and the envs)."""
+
+    def __init__(self, num_agents: int = 1):
+        self.num_agents = num_agents
+
+    def __call__(self, context, infos: Sequence[Mapping]) -> np.ndarray:
+        # A finished episode has no expert action; its row is ignored by the evaluator.
+        return np.stack([np.atleast_1d(np.asarray(0 if i["expert_action"] is None else i["expert_action"]))
+                         for i in infos])
+
+
+@dataclasses.dataclass
+class EvalReport:
+    episodes: list[dict]  # one row per (agent, episode)
+    per_agent: list[dict]  # per agent: mean return / success / length / path-weighted return
+    overall: dict  # per metric: mean, std, ci95 over agents
+    teacher_stats: dict
+
+
+METRICS = ("return", "success", "length", "path_weighted_return")
+
+
+def evaluate(
+    env_name: str,
+    policy,
+    episode_seeds: Sequence[int],
+    encoder,
+    *,
+    teacher=None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    target_return: float,
+    return_scale: float,
+    context_len: int,
+    max_steps: int | None = None,
+    combine: str = "join",
+    teacher_seed: int = 0,
+    progress: bool = True,
+) -> EvalReport:
+    """Run every agent of ``policy`` on every episode seed; all environments step together."""
+    spec = get_spec(env_name)
+    S, E, K = policy.num_agents, len(episode_seeds), context_len
+    B = S * E
+    max_steps = max_steps or spec.max_episode_steps
+    envs = [spec.make_env(**dict(env_kwargs or {})) for _ in range(B)]
+    seeds = [int(episode_seeds[b % E]) for b in range(B)]  # agent s, episode e -> b = s * E + e
+    resets = [env.reset(seed=seed) for env, seed in zip(envs, seeds)]
+    obs = [o for o, _ in resets]
+    infos = [i for _, i in resets]
+    expert_lengths = [i.get("expert_length") for i in infos]
+
+    first = np.asarray(obs[0])
+    D = encoder.dim
+    action_dtype = np.int32 if spec.action_heads else np.float32
+    A = len(spec.action_heads) or 1  # every environment here has categorical action heads
+    buf = {
+        "states": np.zeros((B, K, *first.shape), first.dtype),
+        "actions": np.zeros((B, K, A), action_dtype),
+        "rtg": np.zeros((B, K), np.float32),
+        "lang": np.zeros((B, K, D), np.float32),
+        "timesteps": np.zeros((B, K), np.int32),
+        "mask": np.zeros((B, K), bool),
+    }
+    if spec.observation_text:
+        buf["obs_text"] = np.zeros((B, K, D), np.float32)
+    task = encoder.encode([i["task"] for i in infos])  # [B, D]
+
+    active = np.ones(B, bool)
+    if teacher is not None:
+        teacher.reset(B, teacher_seed)
+    lang = _language(teacher, encoder, infos, None, active, combine)
+    rtg = np.full(B, target_return / return_scale, np.float32)
+    returns = np.zeros(B)
+    lengths = np.zeros(B, np.int32)
+    success = np.zeros(B, bool)
+
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=max_steps, desc=f"evaluate {env_name} ({S}x{E})", unit="step", dynamic_ncols=True)
+    for t in range(max_steps):
+        if t > 0:
+            for arr in buf.values():
+                arr[:, :-1] = arr[:, 1:].copy()
+        buf["states"][:, -1] = np.stack([np.asarray(o) for o in obs])
+        buf["rtg"][:, -1] = rtg
+        buf["lang"][:, -1] = lang
+        buf["timesteps"][:, -1] = t
+        buf["mask"][:, -1] = True
+        buf["actions"][:, -1] = 0
+        if spec.observation_text:
+            buf["obs_text"][:, -1] = encoder.encode([str(i.get("observation_text", "")) for i in infos])
+        context = {k: v.reshape(S, E, *v.shape[1:]) for k, v in buf.items()}
+        context["task"] = task.reshape(S, E, D)
+        actions = np.asarray(policy(context, infos)).reshape(B, A).astype(action_dtype)
+        buf["actions"][:, -1] = actions
+        for b in np.flatnonzero(active):
+            action = actions[b] if A > 1 or not spec.action_heads else int(actions[b, 0])
+            obs[b], reward, terminated, truncated, infos[b] = envs[b].step(action)
+            returns[b] += reward
+            rtg[b] -= reward / return_scale
+            lengths[b] += 1
+            success[b] |= bool(infos[b].get("success", False))
+            if terminated or truncated:
+                active[b] = False
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(active=int(active.sum()))
+        if not active.any():
+            break
+        lang = _language(teacher, encoder, infos, actions, active, combine)
+    if bar is not None:
+        bar.close()
+    for env in envs:
+        if hasattr(env, "close"):
+            env.close()
+
+    episodes = []
+    for b in range(B):
+        L_star = expert_lengths[b]
+        pw = returns[b] * L_star / max(lengths[b], L_star) if L_star else float("nan")
+        episodes.append({"agent": b // E, "episode_seed": seeds[b], "return": float(returns[b]),
+                         "success": float(success[b]), "length": int(lengths[b]),
+                         "expert_length": L_star, "path_weighted_return": float(pw)})
+    per_agent = []
+    for s in range(S):
+        rows = episodes[s * E:(s + 1) * E]
+        per_agent.append({"agent": s, **{m: float(np.mean([r[m] for r in rows])) for m in METRICS}})
+    overall = {m: summarise([a[m] for a in per_agent]) for m in METRICS}
+    teacher_stats = dict(getattr(teacher, "stats", {}) or {})
+    return EvalReport(episodes, per_agent, overall, teacher_stats)
+
+
+def _language(teacher, encoder, infos, last_actions, active, combine) -> np.ndarray:
+    if teacher is None:
+        parts = [("", "")] * len(infos)
+    else:
+        parts = teacher(infos, last_actions, active)
+    return encoder.encode_parts(parts, combine=combine)

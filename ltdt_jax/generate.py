@@ -1,0 +1,259 @@
+"""Offline data generation (the paper's Algorithm 1) for any environment of the registry.
+
+One pass of simulation records, per step, the state, the sub-optimal agent's action, the reward
+and the environment's unworded hindsight and foresight. Every language setting is then realised
+from the same trajectories (only the language differs), embedded once per distinct sentence, and
+written in the core dataset format.
+
+    trajectories = collect("toy", "rq1", seeds=range(100), workers=2)
+    paths = write_language_datasets(trajectories, "toy", ["none", "pool_hf"], out_dir, encoder)
+"""
+from __future__ import annotations
+
+import dataclasses
+import multiprocessing as mp
+import os
+import pickle
+import uuid
+from pathlib import Path
+from typing import Any, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from envs.base import Feedback
+from envs.language import SETTINGS, Pool, load_pool, realise
+from envs.registry import get_spec
+from ltdt_jax.data import Dataset, tile_image_stats, vector_state_stats, write_dataset
+
+
+@dataclasses.dataclass
+class Trajectory:
+    seed: int
+    task: str
+    states: np.ndarray  # [T, *S]
+    actions: np.ndarray  # [T, A]
+    rewards: np.ndarray  # [T]
+    hindsight: list[Feedback | None]  # [T]: comment on the previous action, arriving with s_t
+    foresight: list[Feedback | None]  # [T]: guidance for a_t
+    expert_actions: list[Any]
+    obs_texts: list[str] | None
+    expert_length: int | None
+    perturbed_steps: int
+    success: bool
+
+    @property
+    def length(self) -> int:
+        return len(self.rewards)
+
+
+def _as_action_row(action) -> np.ndarray:
+    return np.atleast_1d(np.asarray(action)).reshape(-1)
+
+
+def rollout(env, behaviour, seed: int, max_steps: int, observation_text: bool = False) -> Trajectory:
+    """One episode of the behaviour policy from ``env.reset(seed=seed)``."""
+    rng = np.random.default_rng([seed, 7919])  # the behaviour's noise stream, separate from the env's
+    obs, info = env.reset(seed=seed)
+    behaviour.reset(rng)
+    task, expert_length = info["task"], info.get("expert_length")
+    states, actions, rewards, hind, fore, experts, texts = [], [], [], [], [], [], []
+    perturbed, success = 0, False
+    for _ in range(max_steps):
+        action = behaviour.act(env, info, rng)
+        perturbed += bool(behaviour.perturbed)
+        states.append(np.asarray(obs))
+        actions.append(_as_action_row(action))
+        hind.append(info.get("hindsight"))
+        fore.append(info.get("foresight"))
+        experts.append(info.get("expert_action"))
+        if observation_text:
+            texts.append(str(info.get("observation_text", "")))
+        obs, reward, terminated, truncated, info = env.step(action)
+        rewards.append(float(reward))
+        success = success or bool(info.get("success", False))
+        if terminated or truncated:
+            break
+    return Trajectory(
+        seed=int(seed), task=task, states=np.stack(states), actions=np.stack(actions),
+        rewards=np.asarray(rewards, np.float32), hindsight=hind, foresight=fore, expert_actions=experts,
+        obs_texts=texts if observation_text else None, expert_length=expert_length,
+        perturbed_steps=perturbed, success=success,
+    )
+
+
+# One environment per worker process, built on first use.
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_rollout(job: tuple) -> Trajectory:
+    env_name, env_kwargs, behaviour_kwargs, seed, max_steps, cache_dir = job
+    if cache_dir is not None:
+        cached = Path(cache_dir) / f"{seed}.pkl"
+        if cached.is_file():
+            with open(cached, "rb") as f:
+                return pickle.load(f)
+    key = repr((env_name, sorted(env_kwargs.items()), sorted(behaviour_kwargs.items())))
+    if _WORKER.get("key") != key:
+        spec = get_spec(env_name)
+        _WORKER.update(key=key, spec=spec, env=spec.make_env(**env_kwargs),
+                       behaviour=spec.make_behaviour(**behaviour_kwargs))
+    traj = rollout(_WORKER["env"], _WORKER["behaviour"], seed, max_steps, _WORKER["spec"].observation_text)
+    if cache_dir is not None:  # atomic: a killed worker never leaves a half-written file
+        tmp = Path(cache_dir) / f".{seed}.{uuid.uuid4().hex[:6]}.tmp"
+        with open(tmp, "wb") as f:
+            pickle.dump(traj, f)
+        os.replace(tmp, Path(cache_dir) / f"{seed}.pkl")
+    return traj
+
+
+def collect(
+    env_name: str,
+    task_set: str,
+    seeds: Iterable[int],
+    *,
+    behaviour_kwargs: Mapping[str, Any] | None = None,
+    env_kwargs: Mapping[str, Any] | None = None,
+    max_steps: int | None = None,
+    workers: int = 1,
+    cache_dir: str | os.PathLike | None = None,
+    progress: bool = True,
+) -> list[Trajectory]:
+    """Roll out the sub-optimal agent once per seed, in ``workers`` processes.
+
+    With ``cache_dir`` every finished trajectory is stored there, and a later call with the same
+    directory skips it: an interrupted generation continues where it stopped.
+    """
+    spec = get_spec(env_name)
+    if task_set not in spec.tasks:
+        raise ValueError(f"{env_name} has no task set {task_set!r}; known: {sorted(spec.tasks)}")
+    kwargs = dict(spec.tasks[task_set].env_kwargs, **(env_kwargs or {}))
+    max_steps = max_steps or spec.max_episode_steps
+    if cache_dir is not None:
+        Path(cache_dir).mkdir(parents=True, exist_ok=True)
+    jobs = [(env_name, kwargs, dict(behaviour_kwargs or {}), int(s), max_steps,
+             None if cache_dir is None else str(cache_dir)) for s in seeds]
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=len(jobs), desc=f"collect {env_name}/{task_set}", unit="traj", dynamic_ncols=True)
+    out = []
+    if workers <= 1:
+        for job in jobs:
+            out.append(_worker_rollout(job))
+            if bar is not None:
+                bar.update(1)
+    else:
+        # spawn, not fork: the parent may hold JAX's threads, which fork would copy half-alive.
+        with mp.get_context("spawn").Pool(workers) as procs:
+            for traj in procs.imap(_worker_rollout, jobs, chunksize=max(1, len(jobs) // (workers * 8))):
+                out.append(traj)
+                if bar is not None:
+                    bar.update(1)
+    if bar is not None:
+        bar.close()
+    return out
+
+
+def language_rng(seed: int, trajectory_seed: int, setting: str) -> np.random.Generator:
+    """Paraphrase sampling stream of one trajectory under one setting: reproducible, independent."""
+    return np.random.default_rng([seed, trajectory_seed, SETTINGS.index(setting), 104729])
+
+
+def build_dataset(
+    trajectories: Sequence[Trajectory],
+    env_name: str,
+    setting: str,
+    encoder,
+    *,
+    pool: Pool | None = None,
+    seed: int = 0,
+    combine: str = "join",
+    atlas: np.ndarray | None = None,
+    extra_meta: Mapping[str, Any] | None = None,
+) -> Dataset:
+    """Realise one language setting for the trajectories and pack them as a ``Dataset``.
+
+    Sentences come from the pool's train split only. ``combine`` is ``join`` (H and F as one
+    sentence, the default) or ``mean`` (the average of the two embeddings, the official
+    Messenger code's way).
+    """
+    spec = get_spec(env_name)
+    pool = pool or load_pool(spec.pool_path)
+    if not trajectories:
+        raise ValueError("no trajectories to build a dataset from")
+    N, T = len(trajectories), max(t.length for t in trajectories)
+    first = trajectories[0]
+    states = np.zeros((N, T, *first.states.shape[1:]), first.states.dtype)
+    actions = np.zeros((N, T, first.actions.shape[1]), np.int32 if spec.action_heads else np.float32)
+    rewards = np.zeros((N, T), np.float32)
+    valid = np.zeros((N, T), bool)
+    step_parts: list[tuple[str, str]] = []
+    obs_texts: list[str] = []
+    for i, traj in enumerate(trajectories):
+        L = traj.length
+        states[i, :L], actions[i, :L], rewards[i, :L], valid[i, :L] = traj.states, traj.actions, traj.rewards, True
+        rng = language_rng(seed, traj.seed, setting)
+        step_parts.extend(realise(pool, h, f, setting, rng, split="train") for h, f in zip(traj.hindsight, traj.foresight))
+        if traj.obs_texts is not None:
+            obs_texts.extend(traj.obs_texts)
+
+    # Each distinct sentence is embedded and stored once; steps refer to it by id.
+    unique_parts = list(dict.fromkeys(step_parts))
+    texts_for_obs = list(dict.fromkeys(obs_texts))
+    lang_table = encoder.encode_parts(unique_parts, combine=combine)
+    sentences = [" ".join(p for p in parts if p) for parts in unique_parts]
+    if texts_for_obs:
+        lang_table = np.concatenate([lang_table, encoder.encode(texts_for_obs)])
+        sentences += texts_for_obs
+    part_id = {parts: i for i, parts in enumerate(unique_parts)}
+    obs_id = {text: len(unique_parts) + i for i, text in enumerate(texts_for_obs)}
+    flat_ids = np.array([part_id[p] for p in step_parts], np.int32)
+    lang_ids = np.zeros((N, T), np.int32)
+    lang_ids[valid] = flat_ids  # valid rows are prefixes, so row-major order matches step_parts
+    obs_text_ids = None
+    if obs_texts:
+        obs_text_ids = np.zeros((N, T), np.int32)
+        obs_text_ids[valid] = np.array([obs_id[t] for t in obs_texts], np.int32)
+
+    tasks = list(dict.fromkeys(t.task for t in trajectories))
+    task_ids = np.array([tasks.index(t.task) for t in trajectories], np.int32)
+    task_table = encoder.encode(tasks)
+    if atlas is not None:
+        mean, std = tile_image_stats(states, valid, atlas)
+    else:
+        mean, std = vector_state_stats(states, valid)
+    meta = {
+        "env": env_name,
+        "language_setting": setting,
+        "combine": combine,
+        "embedding_model": encoder.model_id,
+        "empty_embedding": encoder.empty,
+        "pool": pool.path,
+        "pool_split": "train",
+        "language_seed": seed,
+        "trajectory_seeds": [t.seed for t in trajectories],
+        "expert_lengths": [t.expert_length for t in trajectories],
+        "success_rate": float(np.mean([t.success for t in trajectories])),
+        "perturbation_rate": float(sum(t.perturbed_steps for t in trajectories) / valid.sum()),
+        **(extra_meta or {}),
+    }
+    return Dataset(states=states, actions=actions, rewards=rewards, valid=valid, task_ids=task_ids,
+                   task_table=task_table, lang_ids=lang_ids, lang_table=lang_table, state_mean=mean,
+                   state_std=std, sentences=sentences, tasks=tasks, meta=meta, obs_text_ids=obs_text_ids)
+
+
+def write_language_datasets(
+    trajectories: Sequence[Trajectory],
+    env_name: str,
+    settings: Sequence[str],
+    out_dir: str | os.PathLike,
+    encoder,
+    **kwargs,
+) -> dict[str, Path]:
+    """``build_dataset`` + ``write_dataset`` for each setting, into ``out_dir/<setting>``."""
+    out = {}
+    for setting in settings:
+        dataset = build_dataset(trajectories, env_name, setting, encoder, **kwargs)
+        out[setting] = write_dataset(dataset, Path(out_dir) / setting, overwrite=True)
+    return out

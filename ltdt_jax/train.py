@@ -1,0 +1,305 @@
+"""Training: windows sampled on the device, a jitted ``lax.scan`` of train steps, several seeds
+``vmap``-ed in one jit, Orbax checkpoints with exact resume.
+
+Keys are derived, never stored: the batch key of step s of seed i is
+``fold_in(fold_in(key(i), BATCH_STREAM), s)``, so a resumed run draws the same batches and dropout
+masks as an uninterrupted one.
+"""
+from __future__ import annotations
+
+import dataclasses
+import functools
+import json
+import math
+import os
+import time
+from pathlib import Path
+from typing import Any, Mapping, NamedTuple, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from ltdt_jax import model as ltdt_model
+from ltdt_jax.checkpoint import Checkpointer, run_meta
+from ltdt_jax.config import ModelConfig, TrainConfig, to_dict
+from ltdt_jax.data import Dataset, check_compatible, returns_to_go, stats_dict
+
+INIT_STREAM, BATCH_STREAM, DROPOUT_STREAM = 0, 1, 2
+
+
+class DeviceData(NamedTuple):
+    """A dataset as one struct of device arrays, passed to jit as an argument."""
+
+    states: jax.Array  # [N, T, *S]
+    actions: jax.Array  # [N, T, A]
+    rtg: jax.Array  # [N, T] scaled returns-to-go
+    task: jax.Array  # [N, D] task embedding of each trajectory
+    lang_ids: jax.Array  # [N, T] rows of lang_table
+    obs_text_ids: jax.Array  # [N, T] rows of lang_table (zeros when unused)
+    lang_table: jax.Array  # [U, D]
+    lengths: jax.Array  # [N]
+    starts: jax.Array  # [num_steps, 2]: (trajectory, t) of every real step = every window start
+
+
+def to_device(dataset: Dataset, return_scale: float) -> DeviceData:
+    traj, t = np.nonzero(dataset.valid)
+    obs_text = dataset.obs_text_ids if dataset.obs_text_ids is not None else np.zeros_like(dataset.lang_ids)
+    return DeviceData(
+        states=jnp.asarray(dataset.states),
+        actions=jnp.asarray(dataset.actions),
+        rtg=jnp.asarray(returns_to_go(dataset.rewards, dataset.valid, return_scale)),
+        task=jnp.asarray(dataset.task_table[dataset.task_ids]),
+        lang_ids=jnp.asarray(dataset.lang_ids),
+        obs_text_ids=jnp.asarray(obs_text),
+        lang_table=jnp.asarray(dataset.lang_table),
+        lengths=jnp.asarray(dataset.lengths.astype(np.int32)),
+        starts=jnp.asarray(np.stack([traj, t], 1).astype(np.int32)),
+    )
+
+
+def sample_windows(data: DeviceData, key: jax.Array, batch_size: int, context_len: int,
+                   obs_text: bool = False) -> dict:
+    """B windows of K steps, left-padded with ``mask`` false.
+
+    The start is uniform over all real steps, which samples trajectories in proportion to their
+    length and the start uniformly within one, as in the original Decision Transformer; a window
+    that runs past the trajectory's end is shifted right and padded on the left.
+    """
+    K = context_len
+    pick = jax.random.randint(key, (batch_size,), 0, data.starts.shape[0])
+    traj, start = data.starts[pick, 0], data.starts[pick, 1]  # [B]
+    width = jnp.minimum(K, data.lengths[traj] - start)  # real steps in the window
+    offsets = jnp.arange(K)[None] - (K - width)[:, None]  # [B, K], < 0 on padding
+    mask = offsets >= 0
+    t = jnp.where(mask, start[:, None] + offsets, 0)
+    rows = traj[:, None]
+
+    def masked(x):  # zero the padding so that nothing leaks from it, whatever the dtype
+        return jnp.where(mask.reshape(mask.shape + (1,) * (x.ndim - 2)), x, jnp.zeros((), x.dtype))
+
+    batch = {
+        "task": data.task[traj],
+        "states": masked(data.states[rows, t]),
+        "actions": masked(data.actions[rows, t]),
+        "rtg": masked(data.rtg[rows, t]),
+        "lang": masked(data.lang_table[data.lang_ids[rows, t]]),
+        "timesteps": t,
+        "mask": mask,
+    }
+    if obs_text:
+        batch["obs_text"] = masked(data.lang_table[data.obs_text_ids[rows, t]])
+    return batch
+
+
+def learning_rate_schedule(cfg: TrainConfig):
+    """Linear warm-up to ``learning_rate`` (from lr/warmup at step 0, never exactly 0), then
+    constant or cosine down to ``min_learning_rate``. It scales the learning rate only, so it
+    cannot decay the updates to zero by sitting in front of the optimiser."""
+
+    def schedule(step):
+        step = jnp.asarray(step, jnp.float32)
+        warm = jnp.minimum((step + 1) / max(cfg.warmup_steps, 1), 1.0) if cfg.warmup_steps else 1.0
+        if cfg.schedule == "constant":
+            return cfg.learning_rate * warm
+        span = max(cfg.num_steps - cfg.warmup_steps, 1)
+        progress = jnp.clip((step - cfg.warmup_steps) / span, 0.0, 1.0)
+        cosine = cfg.min_learning_rate + 0.5 * (cfg.learning_rate - cfg.min_learning_rate) * (1 + jnp.cos(jnp.pi * progress))
+        return jnp.where(step < cfg.warmup_steps, cfg.learning_rate * warm, cosine)
+
+    return schedule
+
+
+def make_optimizer(cfg: TrainConfig) -> optax.GradientTransformation:
+    adamw = optax.adamw(learning_rate_schedule(cfg), b1=0.9, b2=0.999, weight_decay=cfg.weight_decay)
+    if cfg.grad_clip is None:
+        return adamw
+    return optax.chain(optax.clip_by_global_norm(cfg.grad_clip), adamw)
+
+
+def init_train_state(key: jax.Array, model_cfg: ModelConfig, train_cfg: TrainConfig, params=None) -> dict:
+    """{"step", "params", "opt_state"} for one seed; ``params`` to start from given weights."""
+    if params is None:
+        params = ltdt_model.init_params(jax.random.fold_in(key, INIT_STREAM), model_cfg)
+    return {"step": jnp.zeros((), jnp.int32), "params": params, "opt_state": make_optimizer(train_cfg).init(params)}
+
+
+def abstract_train_state(model_cfg: ModelConfig, train_cfg: TrainConfig, num_seeds: int):
+    """Shapes and dtypes of a seed-stacked train state (the target an Orbax restore fills)."""
+    keys = jnp.arange(num_seeds)
+    return jax.eval_shape(
+        jax.vmap(lambda s: init_train_state(jax.random.key(s), model_cfg, train_cfg)), keys
+    )
+
+
+def train_step(model_cfg: ModelConfig, train_cfg: TrainConfig, state: dict, data: DeviceData,
+               stats: Mapping[str, jax.Array], seed: jax.Array):
+    """One optimiser step for one seed: (state, metrics)."""
+    root = jax.random.key(seed)
+    step = state["step"]
+    batch_key = jax.random.fold_in(jax.random.fold_in(root, BATCH_STREAM), step)
+    dropout_key = jax.random.fold_in(jax.random.fold_in(root, DROPOUT_STREAM), step)
+    batch = sample_windows(data, batch_key, train_cfg.batch_size, model_cfg.context_len, model_cfg.obs_text)
+
+    def loss_fn(params):
+        outputs = ltdt_model.apply(params, model_cfg, batch, stats, train=True, dropout_key=dropout_key)
+        return ltdt_model.action_loss(model_cfg, outputs, batch)
+
+    loss, grads = jax.value_and_grad(loss_fn)(state["params"])
+    updates, opt_state = make_optimizer(train_cfg).update(grads, state["opt_state"], state["params"])
+    params = optax.apply_updates(state["params"], updates)
+    metrics = {"loss": loss, "grad_norm": optax.global_norm(grads), "lr": learning_rate_schedule(train_cfg)(step)}
+    return {"step": step + 1, "params": params, "opt_state": opt_state}, metrics
+
+
+TRACE_COUNTS: dict[tuple, int] = {}  # how often each chunk function was traced (tests: compile once)
+
+
+@functools.lru_cache(maxsize=None)
+def train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: int, vmapped: bool = True):
+    """jit(vmap over seeds(scan of ``num_steps`` train steps)); data and stats are arguments."""
+
+    def chunk(state, data, stats, seed):
+        TRACE_COUNTS[(model_cfg, train_cfg, num_steps, vmapped)] = TRACE_COUNTS.get((model_cfg, train_cfg, num_steps, vmapped), 0) + 1
+
+        def body(carry, _):
+            return train_step(model_cfg, train_cfg, carry, data, stats, seed)
+
+        return jax.lax.scan(body, state, None, length=num_steps)
+
+    if vmapped:
+        chunk_fn = jax.vmap(chunk, in_axes=(0, None, None, 0))
+    else:
+        chunk_fn = chunk
+    return jax.jit(chunk_fn, donate_argnums=(0,))
+
+
+class TrainingDiverged(RuntimeError):
+    """The loss became NaN or infinite."""
+
+
+@dataclasses.dataclass
+class TrainResult:
+    state: dict  # seed-stacked train state
+    stats: dict
+    final_loss: np.ndarray  # [S] mean loss of the last chunk
+    steps_per_second: float
+
+
+def _append_jsonl(path: Path, rows: Sequence[Mapping]) -> None:
+    with open(path, "a") as f:
+        for row in rows:
+            f.write(json.dumps(row) + "\n")
+
+
+def train(
+    model_cfg: ModelConfig,
+    train_cfg: TrainConfig,
+    dataset: Dataset,
+    run_dir: str | os.PathLike,
+    seeds: Sequence[int] = (0,),
+    *,
+    atlas: np.ndarray | None = None,
+    init_params: Any = None,
+    extra_meta: Mapping[str, Any] | None = None,
+    stop_at: int | None = None,
+    progress: bool = True,
+) -> TrainResult:
+    """Train one agent per seed, all in one jit, checkpointing into ``run_dir/checkpoints``.
+
+    A run directory that already holds checkpoints of the same configuration resumes from the
+    latest one (an interrupted run continues exactly; a finished one returns at once).
+    ``init_params`` (seed-stacked) starts from given weights, e.g. a pre-trained agent for RQ2.
+    ``stop_at`` ends this call early at that step (after saving), as a time-boxed slice of the
+    run; calling again with the same arguments continues it.
+    """
+    check_compatible(dataset, model_cfg, where=str(dataset.meta.get("path", "dataset")))
+    run_dir = Path(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    seeds = [int(s) for s in seeds]
+    meta = run_meta(model_cfg, train_cfg, seeds, {"dataset": dataset.meta, **(extra_meta or {})})
+    data = to_device(dataset, train_cfg.return_scale)
+    stats_np = stats_dict(dataset, atlas)
+    stats = {k: jnp.asarray(v) for k, v in stats_np.items()}
+    seed_array = jnp.asarray(seeds, jnp.int32)
+
+    ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=train_cfg.max_to_keep)
+    try:
+        state = _initial_state(ckpt, model_cfg, train_cfg, seeds, init_params)
+        step = int(np.asarray(state["step"])[0])
+        chunk = train_cfg.steps_per_call
+        save_every = max(chunk, math.ceil(train_cfg.checkpoint_every / chunk) * chunk)
+        metrics_file = run_dir / "metrics.jsonl"
+        last_saved = ckpt.latest_step()
+        final_loss = np.full(len(seeds), np.nan)
+        bar = _progress_bar(progress, train_cfg.num_steps, step, f"train {run_dir.name}")
+        started, started_step = time.perf_counter(), step
+        end = train_cfg.num_steps if stop_at is None else min(stop_at, train_cfg.num_steps)
+        while step < end:
+            n = min(chunk, end - step)
+            state, metrics = train_chunk_fn(model_cfg, train_cfg, n)(state, data, stats, seed_array)
+            loss = np.asarray(metrics["loss"])  # [S, n]
+            if not np.all(np.isfinite(loss)):
+                seed_idx, offset = map(int, np.argwhere(~np.isfinite(loss))[0])
+                raise TrainingDiverged(
+                    f"loss became {loss[seed_idx, offset]} at step {step + offset + 1} (seed "
+                    f"{seeds[seed_idx]}); the last good checkpoint is step {last_saved} in {ckpt.directory}. "
+                    "Lower the learning rate or check the dataset."
+                )
+            step += n
+            final_loss = loss.mean(1)
+            rate = (step - started_step) / max(time.perf_counter() - started, 1e-9)
+            lr = float(np.asarray(metrics["lr"])[0, -1])
+            _append_jsonl(metrics_file, [
+                {"step": step, "seed": s, "loss": float(final_loss[i]),
+                 "grad_norm": float(np.asarray(metrics["grad_norm"])[i].mean()), "lr": lr, "steps_per_s": rate}
+                for i, s in enumerate(seeds)
+            ])
+            if bar is not None:
+                bar.update(n)
+                bar.set_postfix(loss=f"{final_loss.mean():.4f}", steps_s=f"{rate:.1f}")
+            if step % save_every == 0 or step == end:
+                ckpt.save(step, state, stats_np, meta)
+                last_saved = step
+        if bar is not None:
+            bar.close()
+        elapsed = time.perf_counter() - started
+        return TrainResult(state=state, stats=stats_np, final_loss=final_loss,
+                           steps_per_second=(step - started_step) / elapsed if elapsed > 0 else float("nan"))
+    finally:
+        ckpt.close()
+
+
+def _initial_state(ckpt: Checkpointer, model_cfg, train_cfg, seeds, init_params):
+    latest = ckpt.latest_step()
+    if latest is not None:
+        saved = ckpt.read_meta(latest)
+        mine = run_meta(model_cfg, train_cfg, seeds)
+        for field in ("model_config", "train_config", "seeds"):
+            if json.loads(json.dumps(mine[field])) != saved[field]:
+                raise ValueError(
+                    f"{ckpt.directory} holds checkpoints of a different {field.replace('_', ' ')} "
+                    f"(saved {saved[field]}, asked {mine[field]}); use a new run directory or delete it"
+                )
+        state, _, _ = ckpt.restore(abstract_train_state(model_cfg, train_cfg, len(seeds)), latest)
+        return state
+    keys = jnp.asarray(seeds, jnp.int32)
+    if init_params is None:
+        return jax.vmap(lambda s: init_train_state(jax.random.key(s), model_cfg, train_cfg))(keys)
+    return jax.vmap(lambda s, p: init_train_state(jax.random.key(s), model_cfg, train_cfg, p))(keys, init_params)
+
+
+def _progress_bar(enabled: bool, total: int, initial: int, desc: str):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=total, initial=initial, desc=desc, unit="step", dynamic_ncols=True)
+
+
+__all__ = [
+    "DeviceData", "to_device", "sample_windows", "learning_rate_schedule", "make_optimizer",
+    "init_train_state", "abstract_train_state", "train_step", "train_chunk_fn", "train",
+    "TrainingDiverged", "TrainResult", "to_dict",
+]

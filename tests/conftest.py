@@ -1,0 +1,51 @@
+"""Shared fixtures. Tests never touch the network or the user's caches."""
+import os
+import tempfile
+
+# Before anything imports sentence-transformers / huggingface_hub.
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
+os.environ.setdefault("LTDT_CACHE_DIR", tempfile.mkdtemp(prefix="ltdt-test-cache-"))
+# XLA compilations are shared between the tests' processes (the SIGKILL test starts several).
+os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "ltdt-test-xla-cache"))
+
+import numpy as np
+import pytest
+
+from ltdt_jax.data import Dataset, vector_state_stats
+
+
+def random_dataset(num_traj=12, max_len=9, state_shape=(3,), action_heads=(4,), lang_dim=8,
+                   num_sentences=5, seed=0) -> Dataset:
+    """A small, valid dataset of random content (for format and training-mechanics tests)."""
+    rng = np.random.default_rng(seed)
+    lengths = rng.integers(2, max_len + 1, num_traj)
+    lengths[0] = max_len
+    valid = np.arange(max_len)[None] < lengths[:, None]
+    states = rng.normal(size=(num_traj, max_len, *state_shape)).astype(np.float32) * valid.reshape(valid.shape + (1,) * len(state_shape))
+    actions = np.stack([rng.integers(0, n, (num_traj, max_len)) for n in action_heads], -1).astype(np.int32)
+    actions[~valid] = 0
+    rewards = np.where(valid, rng.random((num_traj, max_len)), 0).astype(np.float32)
+    mean, std = vector_state_stats(states, valid)
+    return Dataset(
+        states=states, actions=actions, rewards=rewards, valid=valid,
+        task_ids=rng.integers(0, 2, num_traj).astype(np.int32),
+        task_table=rng.normal(size=(2, lang_dim)).astype(np.float32),
+        lang_ids=np.where(valid, rng.integers(0, num_sentences, (num_traj, max_len)), 0).astype(np.int32),
+        lang_table=rng.normal(size=(num_sentences, lang_dim)).astype(np.float32),
+        state_mean=mean, state_std=std,
+        sentences=[f"sentence {i}" for i in range(num_sentences)], tasks=["task a", "task b"],
+        meta={"env": "synthetic", "language_setting": "none", "embedding_model": "random"},
+    )
+
+
+@pytest.fixture
+def dataset():
+    return random_dataset()
+
+
+@pytest.fixture(scope="session")
+def encoder():
+    from ltdt_jax.embedding import SentenceEncoder
+
+    return SentenceEncoder()

@@ -1,0 +1,130 @@
+"""The dataset format: round trip, atomic writes, and a clear error for each kind of damage."""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import random_dataset
+from ltdt_jax.config import ModelConfig
+from ltdt_jax.data import (DatasetError, check_compatible, load_dataset, returns_to_go,
+                           tile_image_stats, write_dataset)
+
+
+def test_round_trip(tmp_path, dataset):
+    path = write_dataset(dataset, tmp_path / "ds")
+    back = load_dataset(path)
+    for name, arr in dataset.arrays().items():
+        np.testing.assert_array_equal(getattr(back, name), arr)
+        assert getattr(back, name).dtype == arr.dtype
+    assert back.sentences == dataset.sentences and back.tasks == dataset.tasks
+    assert back.meta["env"] == "synthetic" and back.meta["schema_version"] == 1
+    # nothing temporary is left beside it
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+
+
+def test_uint8_images_and_multi_head_actions_round_trip(tmp_path):
+    ds = random_dataset(state_shape=(6, 6, 3), action_heads=(3, 5))
+    ds.states = (np.abs(ds.states) * 40).astype(np.uint8)
+    back = load_dataset(write_dataset(ds, tmp_path / "img"))
+    assert back.states.dtype == np.uint8 and back.actions.shape[-1] == 2
+
+
+def test_overwrite_is_explicit_and_atomic(tmp_path, dataset):
+    write_dataset(dataset, tmp_path / "ds")
+    with pytest.raises(FileExistsError, match="overwrite"):
+        write_dataset(dataset, tmp_path / "ds")
+    dataset.meta["env"] = "second"
+    write_dataset(dataset, tmp_path / "ds", overwrite=True)
+    assert load_dataset(tmp_path / "ds").meta["env"] == "second"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["ds"]
+
+
+def test_returns_to_go_are_scaled_suffix_sums():
+    rewards = np.array([[0, 0.5, 1.0, 9.0]], np.float32)
+    valid = np.array([[True, True, True, False]])
+    np.testing.assert_allclose(returns_to_go(rewards, valid, 2.0), [[0.75, 0.75, 0.5, 0.0]])
+
+
+def test_tile_image_stats_equal_stats_of_rendered_images():
+    rng = np.random.default_rng(0)
+    atlas = rng.integers(0, 255, (5, 4, 4, 3)).astype(np.uint8)
+    ids = rng.integers(0, 5, (3, 7, 2, 2))
+    valid = np.ones((3, 7), bool)
+    valid[1, 5:] = False
+    mean, std = tile_image_stats(ids, valid, atlas)
+    images = atlas[ids[valid]].transpose(0, 1, 3, 2, 4, 5).reshape(-1, 8, 8, 3).astype(np.float64)
+    np.testing.assert_allclose(mean, images.mean(0), rtol=1e-5)
+    np.testing.assert_allclose(std, images.std(0) + 1e-6, rtol=1e-4, atol=1e-4)
+
+
+def _corrupt(path, how):
+    meta_file = path / "meta.json"
+    meta = json.loads(meta_file.read_text())
+    if how == "checksum":
+        arr = np.load(path / "rewards.npy")
+        arr[0, 0] += 1
+        np.save(path / "rewards.npy", arr)
+    elif how == "missing_file":
+        (path / "lang_ids.npy").unlink()
+    elif how == "schema":
+        meta["schema_version"] = 99
+    elif how == "shape":
+        meta["arrays"]["states"]["shape"][0] += 1
+    elif how == "missing_field":
+        del meta["arrays"]["valid"]
+    elif how == "bad_ids":
+        arr = np.load(path / "lang_ids.npy")
+        arr[0, 0] = 1000
+        np.save(path / "lang_ids.npy", arr)
+        meta["arrays"]["lang_ids"]["sha256"] = __import__("ltdt_jax.data", fromlist=["_sha256"])._sha256(path / "lang_ids.npy")
+    elif how == "truncated":
+        raw = (path / "states.npy").read_bytes()
+        (path / "states.npy").write_bytes(raw[: len(raw) // 2])
+    meta_file.write_text(json.dumps(meta))
+
+
+@pytest.mark.parametrize("how, file, words", [
+    ("checksum", "rewards.npy", "checksum"),
+    ("missing_file", "lang_ids.npy", "missing"),
+    ("schema", "meta.json", "schema_version"),
+    ("shape", "states.npy", "shape"),
+    ("missing_field", "meta.json", "'valid'"),
+    ("bad_ids", "", "lang_ids"),
+])
+def test_corrupt_dataset_errors_name_file_field_and_problem(tmp_path, dataset, how, file, words):
+    path = write_dataset(dataset, tmp_path / "ds")
+    _corrupt(path, how)
+    with pytest.raises(DatasetError) as err:
+        load_dataset(path)
+    assert file in str(err.value) and words in str(err.value)
+
+
+def test_truncated_array_file_is_reported(tmp_path, dataset):
+    path = write_dataset(dataset, tmp_path / "ds")
+    _corrupt(path, "truncated")
+    with pytest.raises(DatasetError, match="states"):
+        load_dataset(path, verify_checksums=False)
+
+
+def test_not_a_dataset(tmp_path):
+    with pytest.raises(DatasetError, match="meta.json is missing"):
+        load_dataset(tmp_path)
+
+
+def test_validation_refuses_gaps_in_valid(dataset):
+    dataset.valid[0, 1] = False
+    with pytest.raises(DatasetError, match="followed only by padding"):
+        dataset.validate()
+
+
+def test_dataset_that_does_not_fit_the_model_is_refused(dataset):
+    ok = ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=8)
+    check_compatible(dataset, ok)
+    with pytest.raises(DatasetError, match=r"states have shape \(3,\), the model expects \(5,\)"):
+        check_compatible(dataset, ModelConfig(state_shape=(5,), action_heads=(4,), lang_dim=8))
+    with pytest.raises(DatasetError, match="model has 2 classes"):
+        check_compatible(dataset, ModelConfig(state_shape=(3,), action_heads=(2,), lang_dim=8))
+    with pytest.raises(DatasetError, match="1 components, the model expects 2"):
+        check_compatible(dataset, ModelConfig(state_shape=(3,), action_heads=(4, 4), lang_dim=8))
+    with pytest.raises(DatasetError, match="384"):
+        check_compatible(dataset, ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=384))

@@ -1,0 +1,246 @@
+"""The sentence encoder and its cache: the real MiniLM model (loaded once) and a counting fake."""
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from ltdt_jax.embedding import DEFAULT_MODEL, EmbeddingCache, SentenceEncoder, default_cache_dir, resolve_model
+
+
+class FakeModel:
+    """A deterministic stand-in: a sentence's vector is drawn from a seed made of its bytes."""
+
+    dim = 8
+
+    def __init__(self):
+        self.batches: list[list[str]] = []
+
+    def get_sentence_embedding_dimension(self):
+        return self.dim
+
+    def encode(self, batch, **kwargs):
+        self.batches.append(list(batch))
+        return np.stack([self.vector(t) for t in batch])
+
+    @classmethod
+    def vector(cls, text):
+        seed = int.from_bytes(text.encode("utf-8")[:16].ljust(16, b"\0"), "little") + len(text)
+        return np.random.default_rng(seed).standard_normal(cls.dim).astype(np.float32)
+
+
+class FakeEncoder(SentenceEncoder):
+    """The real encoder with the model load replaced, to count what reaches the model."""
+
+    def _load_model(self):
+        self.fake = FakeModel()
+        return self.fake
+
+
+def test_default_cache_location(monkeypatch, tmp_path):
+    monkeypatch.setenv("LTDT_CACHE_DIR", str(tmp_path / "c"))
+    assert default_cache_dir() == tmp_path / "c"
+    assert SentenceEncoder(model=DEFAULT_MODEL).cache.path == str(tmp_path / "c" / "embeddings.sqlite")
+    monkeypatch.delenv("LTDT_CACHE_DIR")
+    assert default_cache_dir() == Path.home() / ".cache" / "ltdt_jax"
+
+
+def test_model_ids(tmp_path):
+    target, model_id = resolve_model(DEFAULT_MODEL)
+    assert os.path.isdir(target) and model_id == "sentence-transformers/all-MiniLM-L6-v2"
+    assert resolve_model("sentence-transformers/all-MiniLM-L6-v2")[1] == model_id
+    assert resolve_model("paraphrase-TinyBERT-L6-v2")[1] == "sentence-transformers/paraphrase-TinyBERT-L6-v2"
+    folder = tmp_path / "my-model"
+    folder.mkdir()
+    (folder / "config.json").write_text('{"hidden_size": 8}')
+    first = resolve_model(folder)[1]
+    assert first.startswith("my-model@")
+    (folder / "config.json").write_text('{"hidden_size": 16}')
+    assert resolve_model(folder)[1] != first  # a changed model gets a new cache id
+    with pytest.raises(ValueError, match="does not exist"):
+        resolve_model(str(tmp_path / "nothing-here"))
+    with pytest.raises(ValueError, match="neither modules.json nor config.json"):
+        resolve_model(tmp_path)
+
+
+def test_bad_arguments(tmp_path):
+    with pytest.raises(ValueError, match="empty='nothing'"):
+        SentenceEncoder(empty="nothing", cache_path=":memory:")
+    encoder = FakeEncoder(cache_path=":memory:")
+    with pytest.raises(TypeError, match="wrap a single one in a list"):
+        encoder.encode("one sentence")
+    with pytest.raises(TypeError, match=r"texts\[1\] is NoneType"):
+        encoder.encode(["a", None])
+    with pytest.raises(ValueError, match="combine='sum'"):
+        encoder.encode_parts([("a", "b")], combine="sum")
+
+
+def test_deduplicates_batches_and_caches(tmp_path):
+    cache = tmp_path / "cache.sqlite"
+    encoder = FakeEncoder(cache_path=cache, batch_size=3)
+    texts = ["go left", "go right", "go left", "stop", "wait", "go up", "stop"]
+    out = encoder.encode(texts)
+    assert out.shape == (7, 8) and out.dtype == np.float32
+    assert encoder.fake.batches == [["go left", "go right", "stop"], ["wait", "go up"]]  # unique, batched
+    np.testing.assert_array_equal(out[0], out[2])
+    np.testing.assert_array_equal(out[1], FakeModel.vector("go right"))
+    # The same instance: answered from memory, no model call.
+    encoder.encode(texts)
+    assert encoder.model_calls == 2 and encoder.model_sentences == 5
+    # A new instance (a new run) on the same file: answered from disk, the model never loads.
+    again = FakeEncoder(cache_path=cache)
+    np.testing.assert_array_equal(again.encode(texts), out)
+    assert again._model is None and again.cache_hits == 5 and again.dim == 8
+    # A new sentence is the only thing the model sees.
+    again.encode(["go left", "jump"])
+    assert again.fake.batches == [["jump"]]
+    assert EmbeddingCache(cache).count(again.model_id) == 6
+
+
+def test_cache_is_keyed_by_model(tmp_path):
+    cache = tmp_path / "cache.sqlite"
+    FakeEncoder(cache_path=cache).encode(["hello"])
+    folder = tmp_path / "other-model"
+    folder.mkdir()
+    (folder / "modules.json").write_text("[]")
+    other = FakeEncoder(model=folder, cache_path=cache)
+    other.encode(["hello"])
+    assert other.fake.batches == [["hello"]]  # another model id: a miss, not the first model's vector
+
+
+def test_empty_sentence_both_ways(tmp_path):
+    by_encoder = FakeEncoder(cache_path=tmp_path / "a.sqlite", empty="encoder")
+    out = by_encoder.encode(["", "x", ""])
+    np.testing.assert_array_equal(out[0], FakeModel.vector(""))
+    assert np.abs(out[0]).sum() > 0 and by_encoder.fake.batches == [["", "x"]]
+    by_zero = FakeEncoder(cache_path=tmp_path / "b.sqlite", empty="zero")
+    out = by_zero.encode(["", "x"])
+    assert not out[0].any() and out[1].any()
+    assert by_zero.fake.batches == [["x"]]  # "" never reaches the model
+    assert by_zero.metadata == {"model_id": by_zero.model_id, "dim": 8, "empty": "zero"}
+
+
+def test_encode_parts(tmp_path):
+    for empty in ("encoder", "zero"):
+        encoder = FakeEncoder(cache_path=tmp_path / f"{empty}.sqlite", empty=empty)
+        parts = [("Good move.", "Go up."), ("", "Go up."), ("Good move.", ""), ("", "")]
+        joined = encoder.encode_parts(parts)
+        np.testing.assert_array_equal(joined, encoder.encode(["Good move. Go up.", "Go up.", "Good move.", ""]))
+        mean = encoder.encode_parts(parts, combine="mean")
+        h, f, e = encoder.encode(["Good move.", "Go up.", ""])
+        np.testing.assert_allclose(mean[0], (h + f) / 2, rtol=1e-6)
+        np.testing.assert_array_equal(mean[1], f)
+        np.testing.assert_array_equal(mean[2], h)
+        np.testing.assert_array_equal(mean[3], e)  # both empty: the empty embedding
+    assert encoder.encode_parts([], "mean").shape == (0, 8)
+
+
+_WRITER = textwrap.dedent(
+    """
+    import sys
+    import numpy as np
+    from ltdt_jax.embedding import EmbeddingCache
+    cache = EmbeddingCache(sys.argv[1])
+    start = int(sys.argv[2])
+    for batch in range(40):  # overlapping ranges: both processes write sentences 100..199
+        items = [(f"sentence {i}", np.full(4, i, np.float32)) for i in range(start + 5 * batch, start + 5 * batch + 5)]
+        cache.put("m", items)
+        assert len(cache.get("m", [t for t, _ in items])) == 5
+    """
+)
+
+
+def test_two_processes_write_one_cache(tmp_path):
+    cache = tmp_path / "shared.sqlite"
+    EmbeddingCache(cache).count()  # create the tables first, as an earlier run would have
+    writers = [
+        subprocess.Popen([sys.executable, "-c", _WRITER, str(cache), str(start)], stderr=subprocess.PIPE, text=True)
+        for start in (0, 100)
+    ]
+    for writer in writers:
+        assert writer.wait(timeout=60) == 0, writer.stderr.read()
+    reader = EmbeddingCache(cache)
+    assert reader.count("m") == 300
+    got = reader.get("m", [f"sentence {i}" for i in range(300)])
+    assert all(np.array_equal(got[f"sentence {i}"], np.full(4, i, np.float32)) for i in range(300))
+
+
+def test_fully_cached_run_never_imports_torch(tmp_path):
+    cache = tmp_path / "cache.sqlite"
+    texts = ["Move up.", "You are doing well.", ""]
+    expected = FakeEncoder(model=DEFAULT_MODEL, cache_path=cache).encode(texts)
+    np.save(tmp_path / "expected.npy", expected)
+    script = textwrap.dedent(
+        f"""
+        import sys
+        import numpy as np
+        from ltdt_jax.embedding import SentenceEncoder
+        encoder = SentenceEncoder(cache_path={str(cache)!r})
+        out = encoder.encode({texts!r})
+        assert encoder.dim == 8 and encoder.model_calls == 0
+        np.testing.assert_array_equal(out, np.load({str(tmp_path / "expected.npy")!r}))
+        heavy = [m for m in ("torch", "sentence_transformers", "transformers", "jax") if m in sys.modules]
+        assert not heavy, heavy
+        """
+    )
+    result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0, result.stderr
+
+
+# -- the real model --------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def minilm(tmp_path_factory):
+    """The shipped all-MiniLM-L6-v2, loaded once for this module, with a fresh cache."""
+    encoder = SentenceEncoder(cache_path=tmp_path_factory.mktemp("cache") / "embeddings.sqlite")
+    encoder.encode(["warm up"])  # loads the model
+    return encoder
+
+
+def test_minilm_dimension_and_similarity(minilm):
+    assert minilm.dim == 384
+    anchor, paraphrase, unrelated = minilm.encode(
+        ["Turn left to reach the goal.", "To get to the goal, go left.", "The soup needs more salt."]
+    )
+    assert np.isclose(np.linalg.norm(anchor), 1.0, atol=1e-4)  # the model normalises its output
+    assert anchor @ paraphrase > anchor @ unrelated + 0.2
+
+
+def test_minilm_second_encode_makes_no_model_call(minilm):
+    texts = [f"Step {d} to avoid the enemy number {i}." for d in ("up", "down") for i in range(5)]
+    calls, sentences = minilm.model_calls, minilm.model_sentences
+    first = minilm.encode(texts)
+    assert minilm.model_calls == calls + 1 and minilm.model_sentences == sentences + 10
+    second = minilm.encode(texts + texts[:3])
+    assert minilm.model_calls == calls + 1  # nothing new reached the model
+    np.testing.assert_array_equal(second[:10], first)
+    fresh = SentenceEncoder(cache_path=minilm.cache.path)  # another run on the same cache
+    np.testing.assert_array_equal(fresh.encode(texts), first)
+    assert fresh._model is None and fresh.model_calls == 0
+
+
+def test_minilm_empty_and_parts(minilm):
+    empty = minilm.encode([""])[0]
+    np.testing.assert_allclose(empty, minilm.model.encode([""])[0], atol=1e-6)
+    assert np.linalg.norm(empty) > 0.5
+    zero = SentenceEncoder(cache_path=minilm.cache.path, empty="zero")
+    assert not zero.encode([""]).any()
+    h, f = "Nice, that was right.", "Now pick up the bottle."
+    joined, mean = minilm.encode_parts([(h, f)])[0], minilm.encode_parts([(h, f)], "mean")[0]
+    vh, vf, vhf = minilm.encode([h, f, f"{h} {f}"])
+    np.testing.assert_allclose(joined, vhf, atol=1e-6)
+    np.testing.assert_allclose(mean, (vh + vf) / 2, atol=1e-6)
+    np.testing.assert_allclose(minilm.encode_parts([("", "")], "mean")[0], empty, atol=1e-6)
+
+
+def test_unknown_model_fails_clearly_offline(monkeypatch, tmp_path):
+    monkeypatch.setenv("HF_HUB_OFFLINE", "1")
+    encoder = SentenceEncoder("no-such-org/no-such-model-xyz", cache_path=tmp_path / "c.sqlite")
+    with pytest.raises(OSError, match="cannot load sentence-transformers model 'no-such-org/no-such-model-xyz'.*HF_HUB_OFFLINE=1"):
+        encoder.encode(["hello"])

@@ -1,0 +1,70 @@
+"""The batched evaluator: expert replay, masking of finished episodes, metrics, teacher hook."""
+import numpy as np
+import pytest
+
+from envs.registry import get_spec
+from ltdt_jax.evaluate import ExpertPolicy, evaluate, summarise, t95
+from ltdt_jax.teachers import make_teacher
+
+
+class RandomPolicy:
+    def __init__(self, num_agents, seed=0):
+        self.num_agents, self.rng = num_agents, np.random.default_rng(seed)
+
+    def __call__(self, context, infos):
+        assert context["states"].shape[:2] == (self.num_agents, len(infos) // self.num_agents)
+        return self.rng.integers(0, 4, (len(infos), 1))
+
+
+class RecordingTeacher:
+    """Counts calls and checks the evaluator's side of the feedback-hook contract."""
+
+    def __init__(self, inner):
+        self.inner, self.calls, self.active_counts = inner, 0, []
+
+    def reset(self, num_envs, seed):
+        self.inner.reset(num_envs, seed)
+
+    def __call__(self, infos, last_actions, active):
+        assert (last_actions is None) == (self.calls == 0)
+        self.calls += 1
+        self.active_counts.append(int(active.sum()))
+        return self.inner(infos, last_actions, active)
+
+
+def test_expert_replay_succeeds_every_time(encoder):
+    report = evaluate("toy", ExpertPolicy(num_agents=2), list(range(40)), encoder, target_return=1.0,
+                      return_scale=1.0, context_len=4, progress=False)
+    assert len(report.episodes) == 80
+    assert all(e["success"] == 1.0 for e in report.episodes)
+    # the expert's path is the expert length, so the path-weighted return is the full return
+    assert all(e["length"] == e["expert_length"] and e["path_weighted_return"] == 1.0 for e in report.episodes)
+    assert report.overall["success"]["mean"] == 1.0 and report.overall["success"]["n"] == 2
+
+
+def test_finished_episodes_are_masked_and_metrics_add_up(encoder):
+    spec = get_spec("toy")
+    teacher = RecordingTeacher(make_teacher("aligned", spec, setting="pool_hf"))
+    report = evaluate("toy", RandomPolicy(3), list(range(25)), encoder, teacher=teacher, target_return=1.0,
+                      return_scale=1.0, context_len=4, progress=False)
+    lengths = np.array([e["length"] for e in report.episodes])
+    assert lengths.max() <= spec.max_episode_steps and lengths.min() >= 1
+    # active envs only ever decrease, and the teacher was asked once per step plus once at reset
+    assert all(a >= b for a, b in zip(teacher.active_counts, teacher.active_counts[1:]))
+    assert teacher.calls == lengths.max() or teacher.calls == lengths.max() + 1
+    for e in report.episodes:
+        assert e["success"] == (e["return"] > 0)
+        if e["success"]:
+            assert e["path_weighted_return"] == pytest.approx(e["expert_length"] / max(e["length"], e["expert_length"]))
+    agent0 = [e["success"] for e in report.episodes if e["agent"] == 0]
+    assert report.per_agent[0]["success"] == pytest.approx(np.mean(agent0))
+    # all agents saw the same episode seeds
+    seeds = [[e["episode_seed"] for e in report.episodes if e["agent"] == a] for a in range(3)]
+    assert seeds[0] == seeds[1] == seeds[2]
+
+
+def test_summary_statistics():
+    s = summarise([1.0, 2.0, 3.0, 4.0, 5.0])
+    assert s["mean"] == 3.0 and s["std"] == pytest.approx(np.std([1, 2, 3, 4, 5], ddof=1))
+    assert s["ci95"] == pytest.approx(2.776 * s["std"] / np.sqrt(5))
+    assert t95(100) == 1.96 and np.isnan(summarise([1.0])["ci95"])

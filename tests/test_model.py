@@ -1,0 +1,181 @@
+"""Behaviour of the LTDT network: causality, padding, readout position, heads, overfitting."""
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+import pytest
+
+from ltdt_jax import model as M
+from ltdt_jax.config import ModelConfig, make_configs
+
+
+def make(readout="language", heads=(4,), **kw):
+    cfg = ModelConfig(state_shape=(3,), action_heads=heads, lang_dim=8, embed_dim=32, n_layers=2,
+                      n_heads=2, context_len=5, max_timestep=20, dropout=0.0, readout=readout, **kw)
+    params = M.init_params(jax.random.key(0), cfg)
+    return cfg, params
+
+
+def random_batch(cfg, B=2, seed=0):
+    batch, stats = M.dummy_inputs(cfg, B)
+    rng = np.random.default_rng(seed)
+    out = {}
+    for k, v in batch.items():
+        if k == "actions":
+            out[k] = jnp.asarray(rng.integers(0, min(cfg.action_heads), v.shape), jnp.int32)
+        elif k == "timesteps":
+            out[k] = jnp.asarray(np.broadcast_to(np.arange(cfg.context_len) + 3, v.shape), jnp.int32)
+        elif k == "mask":
+            out[k] = v
+        else:
+            out[k] = jnp.asarray(rng.normal(size=v.shape), v.dtype)
+    return out, stats
+
+
+def logits(cfg, params, batch, stats):
+    return np.concatenate([np.asarray(l) for l in M.apply(params, cfg, batch, stats)["logits"]], -1)
+
+
+def perturb(batch, field, step, seed=1):
+    """The batch with ``field`` at window step ``step`` replaced by other values."""
+    out = dict(batch)
+    arr = np.array(batch[field])
+    rng = np.random.default_rng(seed)
+    if field == "actions":
+        arr[:, step] = (arr[:, step] + 1) % 4
+    else:
+        arr[:, step] = rng.normal(size=arr[:, step].shape) * 5
+    out[field] = jnp.asarray(arr)
+    return out
+
+
+@pytest.mark.parametrize("readout", ["language", "state"])
+@pytest.mark.parametrize("field", ["rtg", "states", "lang", "actions"])
+def test_causality_later_tokens_never_change_earlier_outputs(readout, field):
+    cfg, params = make(readout)
+    batch, stats = random_batch(cfg)
+    base = logits(cfg, params, batch, stats)
+    step = 2
+    changed = logits(cfg, params, perturb(batch, field, step), stats)
+    diff = np.abs(changed - base).max(axis=(0, 2))  # [K]
+    assert np.all(diff[:step] == 0), f"{field} at step {step} leaked into earlier steps: {diff}"
+    # The action token always comes after the readout of its own step.
+    if field == "actions":
+        assert diff[step] == 0
+    assert diff[step + 1:].max() > 0, "later steps should depend on earlier tokens"
+
+
+def test_task_token_conditions_every_step():
+    cfg, params = make()
+    batch, stats = random_batch(cfg)
+    other = dict(batch, task=batch["task"] + 3.0)
+    diff = np.abs(logits(cfg, params, other, stats) - logits(cfg, params, batch, stats)).max(axis=(0, 2))
+    assert np.all(diff > 0)
+
+
+def test_readout_position_decides_whether_the_current_feedback_is_seen():
+    for readout, expect_change in (("language", True), ("state", False)):
+        cfg, params = make(readout)
+        batch, stats = random_batch(cfg)
+        step = 3
+        diff = np.abs(logits(cfg, params, perturb(batch, "lang", step), stats)
+                      - logits(cfg, params, batch, stats)).max(axis=(0, 2))
+        assert (diff[step] > 0) == expect_change, (readout, diff)
+
+
+def test_padding_content_never_matters():
+    cfg, params = make()
+    batch, stats = random_batch(cfg)
+    mask = np.ones((2, cfg.context_len), bool)
+    mask[0, :2] = False  # left padding of 2 steps in row 0, 1 step in row 1
+    mask[1, :1] = False
+    batch["mask"] = jnp.asarray(mask)
+    base = logits(cfg, params, batch, stats)
+    noisy = dict(batch)
+    rng = np.random.default_rng(5)
+    for field in ("rtg", "states", "lang", "obs_text"):
+        if field in batch:
+            arr = np.array(batch[field])
+            arr[~mask] = rng.normal(size=arr[~mask].shape) * 10
+            noisy[field] = jnp.asarray(arr)
+    acts = np.array(batch["actions"])
+    acts[~mask] = 3
+    noisy["actions"] = jnp.asarray(acts)
+    out = logits(cfg, params, noisy, stats)
+    np.testing.assert_allclose(out[mask], base[mask], rtol=1e-5, atol=1e-6)
+
+
+def test_loss_ignores_padded_steps():
+    cfg, params = make()
+    batch, stats = random_batch(cfg)
+    mask = np.ones((2, cfg.context_len), bool)
+    mask[:, :2] = False
+    batch["mask"] = jnp.asarray(mask)
+    outputs = M.apply(params, cfg, batch, stats)
+    loss = M.action_loss(cfg, outputs, batch)
+    acts = np.array(batch["actions"])
+    acts[:, :2] = (acts[:, :2] + 1) % 4
+    other = dict(batch, actions=jnp.asarray(acts))
+    # Changing padded targets (and, via causality, nothing real) leaves the loss unchanged.
+    assert float(M.action_loss(cfg, M.apply(params, cfg, other, stats), other)) == pytest.approx(float(loss), rel=1e-6)
+
+
+def test_multi_discrete_heads_and_bce_loss():
+    cfg, params = make(heads=(4, 3, 5), loss="bce_onehot")
+    batch, stats = random_batch(cfg)
+    out = M.apply(params, cfg, batch, stats)["logits"]
+    assert [l.shape for l in out] == [(2, 5, 4), (2, 5, 3), (2, 5, 5)]
+    assert np.isfinite(float(M.action_loss(cfg, M.apply(params, cfg, batch, stats), batch)))
+
+
+def test_continuous_head_mse():
+    cfg = ModelConfig(state_shape=(3,), continuous_action_dim=2, lang_dim=8, embed_dim=16, n_layers=1,
+                      context_len=3, dropout=0.0)
+    params = M.init_params(jax.random.key(1), cfg)
+    batch, stats = M.dummy_inputs(cfg, 2)
+    out = M.apply(params, cfg, batch, stats)
+    assert out["action"].shape == (2, 3, 2)
+
+
+def test_tiles_encoder_renders_the_atlas():
+    atlas = np.random.default_rng(0).integers(0, 255, (4, 2, 2, 3)).astype(np.uint8)
+    ids = np.array([[[0, 1], [2, 3]]])
+    image = np.asarray(M.render_tiles(jnp.asarray(ids), jnp.asarray(atlas)))
+    assert image.shape == (1, 4, 4, 3)
+    np.testing.assert_array_equal(image[0, :2, 2:], atlas[1])
+    np.testing.assert_array_equal(image[0, 2:, :2], atlas[2])
+
+
+def test_homegrid_preset_size_is_near_the_paper_checkpoint():
+    cfg, _ = make_configs("homegrid", state_shape=(3, 3), action_heads=(10,), lang_dim=384, max_timestep=100)
+    params = M.init_params(jax.random.key(0), cfg)
+    megabytes = M.count_params(params) * 4 / 1e6
+    assert 10.0 < megabytes < 14.0  # paper: 12.191 MB
+
+
+def test_tiny_batch_overfits():
+    cfg, params = make()
+    batch, stats = random_batch(cfg, B=4)
+    opt = optax.adam(3e-3)
+    opt_state = opt.init(params)
+
+    @jax.jit
+    def step(params, opt_state):
+        loss, grads = jax.value_and_grad(lambda p: M.action_loss(cfg, M.apply(p, cfg, batch, stats), batch))(params)
+        updates, opt_state = opt.update(grads, opt_state)
+        return optax.apply_updates(params, updates), opt_state, loss
+
+    first = None
+    for _ in range(300):
+        params, opt_state, loss = step(params, opt_state)
+        first = first if first is not None else float(loss)
+    assert float(loss) < 0.05 < first
+
+
+def test_bad_config_is_refused_with_a_reason():
+    with pytest.raises(ValueError, match="readout"):
+        ModelConfig(state_shape=(3,), action_heads=(4,), readout="action")
+    with pytest.raises(ValueError, match="divisible"):
+        ModelConfig(state_shape=(3,), action_heads=(4,), embed_dim=30, n_heads=4)
+    with pytest.raises(ValueError, match="unknown preset"):
+        make_configs("nope", state_shape=(3,), action_heads=(4,), lang_dim=8, max_timestep=10)
