@@ -1,0 +1,460 @@
+"""Plumbing shared by the experiment commands: presets, cached datasets, agents and evaluations
+in a run directory, and results files.
+
+A run directory holds
+
+    config.json                       the command's arguments
+    data/<key>/<setting>/             datasets (or, with --data-dir, a shared cache elsewhere)
+    agents/<key>/                     one agent per (data, config): checkpoints, metrics.jsonl
+    eval/<key>.json                   per-episode results of one (agent, teacher) evaluation
+    results.json, results.csv, episodes.csv, summary.md, figure.png
+
+Every stage is keyed by a hash of what determines it, written atomically, and skipped when it is
+already there, so an interrupted sweep resumes with the same command; a half-trained agent
+continues from its checkpoint.
+"""
+from __future__ import annotations
+
+import argparse
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import os
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from envs.registry import KNOWN_ENVS, get_spec
+
+PRESETS = ("smoke", "paper")
+EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share a seed with training data
+ADAPT_SEED_OFFSET = 2_000_000
+
+RQ1_SETTINGS = ("none", "template_h", "template_f", "template_hf", "pool_hf")
+RQ2_SETTINGS = ("none", "pool_h", "pool_f", "pool_hf")
+LABELS = {
+    "none": "No Language", "template_h": "Template H", "template_f": "Template F",
+    "template_hf": "Template H+F", "pool_h": "Pool H", "pool_f": "Pool F", "pool_hf": "Pool H+F",
+}
+
+
+@dataclasses.dataclass(frozen=True)
+class Sizes:
+    """Data and evaluation sizes of a preset for one environment."""
+
+    rq1_trajectories: int
+    rq2_pretrain_trajectories: int
+    eval_episodes: int
+    seeds: tuple[int, ...]
+    model_preset: str
+    train_steps: int | None = None  # None: the model preset's own number of steps
+    adapt_steps: int | None = None
+    model_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+    train_overrides: Mapping[str, Any] = dataclasses.field(default_factory=dict)
+
+
+_SMOKE_MODEL = dict(embed_dim=64, n_layers=1, n_heads=1, context_len=4, dropout=0.1)
+_SMOKE_TRAIN = dict(batch_size=32, learning_rate=1e-3, warmup_steps=50, steps_per_call=100, checkpoint_every=200)
+
+# Paper sizes (main text): RQ1 100 / 1,000 / 20,000 / 10,000 trajectories for HomeGrid / ALFWorld
+# / Messenger / MetaWorld; RQ2 pre-training 6,432 / 1,000 / 20,000 / 10,000; 5 runs x 100 seeds.
+SIZES: dict[tuple[str, str], Sizes] = {
+    ("smoke", "toy"): Sizes(400, 400, 50, (0, 1), "tiny", 600, 200, _SMOKE_MODEL, _SMOKE_TRAIN),
+    ("smoke", "messenger"): Sizes(200, 200, 20, (0, 1), "tiny", 300, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
+    ("smoke", "homegrid"): Sizes(60, 60, 20, (0, 1), "tiny", 300, 100,
+                                 dict(_SMOKE_MODEL, cnn_channels=(8, 16, 16, 16), cnn_hidden=64), _SMOKE_TRAIN),
+    ("smoke", "metaworld"): Sizes(30, 30, 10, (0, 1), "tiny", 300, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
+    ("smoke", "alfworld"): Sizes(12, 12, 6, (0, 1), "tiny", 200, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
+    ("paper", "toy"): Sizes(2_000, 2_000, 100, (0, 1, 2, 3, 4), "tiny", 3_000, 1_000, dict(embed_dim=64)),
+    ("paper", "homegrid"): Sizes(100, 6_432, 100, (0, 1, 2, 3, 4), "homegrid"),
+    ("paper", "alfworld"): Sizes(1_000, 1_000, 100, (0, 1, 2, 3, 4), "alfworld"),
+    ("paper", "messenger"): Sizes(20_000, 20_000, 100, (0, 1, 2, 3, 4), "messenger"),
+    ("paper", "metaworld"): Sizes(10_000, 10_000, 100, (0, 1, 2, 3, 4), "metaworld"),
+}
+
+# Keyword arguments an environment needs at evaluation, beside its task set's (held-out games).
+EVAL_ENV_KWARGS: dict[str, Mapping[str, Any]] = {"alfworld": {"split": "eval"}}
+TRAIN_ENV_KWARGS: dict[str, Mapping[str, Any]] = {"alfworld": {"split": "train"}}
+# Data generation keeps only successful trajectories here, as the official code does.
+KEEP_SUCCESSFUL_ONLY = {"metaworld"}
+
+
+class UsageError(ValueError):
+    """Bad command-line input, reported before any work starts."""
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+
+def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env: str = "toy") -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(description=description, formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--env", default=default_env, help=f"environment, one of: {', '.join(envs)}")
+    p.add_argument("--preset", default="smoke", help=f"sizes and hyperparameters, one of: {', '.join(PRESETS)} "
+                   "(smoke finishes in minutes on a laptop CPU; paper uses the paper's sizes)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None,
+                   help="training seeds (runs), trained together in one jit; default: the preset's")
+    p.add_argument("--run-dir", type=Path, default=None, help="run directory (default runs/<command>-<env>-<preset>)")
+    p.add_argument("--data-dir", type=Path, default=None, help="share datasets here instead of <run-dir>/data")
+    p.add_argument("--trajectories", type=int, default=None, help="override the preset's number of training trajectories")
+    p.add_argument("--train-steps", type=int, default=None, help="override the preset's number of train steps")
+    p.add_argument("--eval-episodes", type=int, default=None, help="override the preset's evaluation episodes per run")
+    p.add_argument("--encoder", default="all-MiniLM-L6-v2",
+                   help="sentence-transformers model name or local path (default: the packaged MiniLM)")
+    p.add_argument("--pool", type=Path, default=None, help="your own paraphrase-pool JSON (replaces the shipped one)")
+    p.add_argument("--combine", default="join", choices=("join", "mean"),
+                   help="H+F as one joined sentence, or the mean of the two embeddings (official Messenger)")
+    p.add_argument("--readout", default="language", choices=("language", "state"),
+                   help="token that predicts the action: language (paper) or state (official code)")
+    p.add_argument("--workers", type=int, default=1, help="data-generation worker processes")
+    p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    return p
+
+
+def add_teacher_args(p: argparse.ArgumentParser, default: str = "simulated-human") -> None:
+    p.add_argument("--teacher", default=default,
+                   help="online teacher at evaluation: none, simulated-human, llm, empty, disturbed, aligned, frequency")
+    p.add_argument("--llm-base-url", default="http://127.0.0.1:8000/v1", help="OpenAI-compatible API base URL (--teacher llm)")
+    p.add_argument("--llm-model", default="gpt-4", help="chat model name (--teacher llm)")
+    p.add_argument("--llm-api-key-env", default="OPENAI_API_KEY", help="environment variable holding the API key")
+
+
+def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
+    if args.env not in envs:
+        raise UsageError(f"unknown environment {args.env!r} for this command; choose one of: {', '.join(envs)}")
+    if args.preset not in PRESETS:
+        raise UsageError(f"unknown preset {args.preset!r}; choose one of: {', '.join(PRESETS)}")
+    for name in ("trajectories", "train_steps", "eval_episodes", "workers"):
+        value = getattr(args, name, None)
+        if value is not None and value < 1:
+            raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    if args.pool is not None and not Path(args.pool).is_file():
+        raise UsageError(f"--pool {args.pool} is not a file")
+    get_spec(args.env)  # imports the environment: a missing simulator fails here, before any work
+
+
+def run_dir_for(args, command: str) -> Path:
+    run_dir = args.run_dir or Path("runs") / f"{command}-{args.env}-{args.preset}"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+    write_json(run_dir / "config.json", {"command": command, **config})
+    return run_dir
+
+
+# ---------------------------------------------------------------------------------------------
+# Files
+
+
+def write_atomic(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:6]}.tmp")
+    tmp.write_text(text)
+    os.replace(tmp, path)
+
+
+def write_json(path: Path, obj: Any) -> None:
+    write_atomic(path, json.dumps(obj, indent=1, default=_json_default))
+
+
+def _json_default(x):
+    if isinstance(x, (np.integer, np.floating)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"cannot serialise {type(x)}")
+
+
+def digest(obj: Any) -> str:
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=_json_default).encode()).hexdigest()[:12]
+
+
+def file_digest(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
+
+
+# ---------------------------------------------------------------------------------------------
+# The stages
+
+
+class Context:
+    """Everything a command shares: arguments, sizes, encoder, spec, run directory."""
+
+    def __init__(self, args, command: str):
+        self.args = args
+        self.command = command
+        self.spec = get_spec(args.env)
+        sizes = SIZES[(args.preset, args.env)]
+        self.sizes = sizes
+        self.seeds = tuple(args.seeds) if args.seeds else sizes.seeds
+        self.eval_episodes = args.eval_episodes or sizes.eval_episodes
+        self.run_dir = run_dir_for(args, command)
+        self.data_root = Path(args.data_dir) if args.data_dir else self.run_dir / "data"
+        self.progress = not args.no_progress
+        self._encoder = None
+        from envs.language import load_pool
+
+        self.pool_path = Path(args.pool) if args.pool else self.spec.pool_path
+        self.pool = load_pool(self.pool_path)
+
+    @property
+    def encoder(self):
+        if self._encoder is None:
+            from ltdt_jax.embedding import SentenceEncoder
+
+            self._encoder = SentenceEncoder(self.args.encoder, progress=self.progress)
+        return self._encoder
+
+    def log(self, msg: str) -> None:
+        print(f"[{self.command}] {msg}", file=sys.stderr, flush=True)
+
+    # -- data ----------------------------------------------------------------------------------
+    def datasets(self, task_set: str, num: int, settings: Sequence[str], seed_offset: int = 0) -> dict[str, Path]:
+        """Datasets of ``num`` trajectories of ``task_set`` for each language setting (cached)."""
+        from ltdt_jax.data import load_dataset
+        from ltdt_jax.generate import collect, write_language_datasets
+
+        env = self.args.env
+        key_fields = {
+            "env": env, "task_set": task_set, "num": num, "seed_offset": seed_offset,
+            "env_kwargs": dict(TRAIN_ENV_KWARGS.get(env, {})), "encoder": self.args.encoder,
+            "combine": self.args.combine, "pool": file_digest(self.pool_path),
+            "keep_successful": env in KEEP_SUCCESSFUL_ONLY,
+        }
+        root = self.data_root / f"{env}-{task_set}-n{num}-{digest(key_fields)}"
+        wanted = [s for s in settings if not (root / s / "meta.json").is_file()]
+        if wanted:
+            trajectories = self._trajectories(root, task_set, num, seed_offset)
+            atlas = self.atlas()
+            self.log(f"embedding language for {len(wanted)} setting(s) into {root}")
+            write_language_datasets(
+                trajectories, env, wanted, root, self.encoder, pool=self.pool, combine=self.args.combine,
+                atlas=atlas, extra_meta={"task_set": task_set, "generator": key_fields,
+                                         "kept_only_successful": env in KEEP_SUCCESSFUL_ONLY},
+            )
+        for s in settings:
+            load_dataset(root / s, verify_checksums=False)  # fail early on a damaged cache
+        return {s: root / s for s in settings}
+
+    def _trajectories(self, root: Path, task_set: str, num: int, seed_offset: int):
+        from ltdt_jax.generate import collect
+
+        keep_successful = self.args.env in KEEP_SUCCESSFUL_ONLY
+        kept, next_seed = [], seed_offset
+        # Generate in rounds until enough trajectories are kept (all of them, unless filtering).
+        while len(kept) < num:
+            need = num - len(kept)
+            batch = max(need, int(need * 1.5)) if keep_successful else need
+            seeds = range(next_seed, next_seed + batch)
+            next_seed += batch
+            trajs = collect(self.args.env, task_set, seeds, env_kwargs=TRAIN_ENV_KWARGS.get(self.args.env),
+                            workers=self.args.workers, cache_dir=root / "rollouts", progress=self.progress)
+            kept += [t for t in trajs if t.success or not keep_successful]
+            if keep_successful and next_seed - seed_offset > 20 * num:
+                raise RuntimeError(f"only {len(kept)} of {next_seed - seed_offset} trajectories succeeded")
+        return kept[:num]
+
+    def atlas(self):
+        if self.spec.name == "homegrid":
+            from envs.homegrid.render import sprite_atlas
+
+            return sprite_atlas()
+        return None
+
+    # -- agents --------------------------------------------------------------------------------
+    def configs(self, dataset, adapt: bool = False):
+        from ltdt_jax.config import ADAPT_OVERRIDES, make_configs
+
+        sizes, spec = self.sizes, self.spec
+        model_overrides = dict(sizes.model_overrides, readout=self.args.readout)
+        if spec.name == "homegrid":
+            model_overrides.setdefault("state_encoder", "tiles")
+        if spec.observation_text:
+            model_overrides.setdefault("obs_text", True)
+        train_overrides = dict(sizes.train_overrides, return_scale=spec.return_scale, target_return=spec.target_return)
+        steps = sizes.adapt_steps if adapt else sizes.train_steps
+        if adapt:
+            train_overrides.update(ADAPT_OVERRIDES.get(sizes.model_preset, {}))
+        if self.args.train_steps:
+            steps = self.args.train_steps if not adapt else max(1, self.args.train_steps // 10)
+        if steps:
+            train_overrides["num_steps"] = steps
+        if sizes.model_preset == "tiny" or adapt:
+            # Small runs: warm up over a tenth of the run at most.
+            n = train_overrides.get("num_steps", 0)
+            if n:
+                train_overrides["warmup_steps"] = min(train_overrides.get("warmup_steps", 10_000), max(1, n // 10))
+        return make_configs(
+            sizes.model_preset, state_shape=tuple(dataset.states.shape[2:]), action_heads=spec.action_heads,
+            lang_dim=dataset.lang_table.shape[1], max_timestep=spec.max_episode_steps + 1,
+            model_overrides=model_overrides, train_overrides=train_overrides,
+        )
+
+    def agent(self, name: str, dataset_path: Path, init_from: Path | None = None, adapt: bool = False) -> Path:
+        """Train (or resume, or reuse) the agents of all seeds on a dataset; returns the agent dir."""
+        from ltdt_jax.checkpoint import Checkpointer, load_agent
+        from ltdt_jax.config import to_dict
+        from ltdt_jax.data import load_dataset
+        from ltdt_jax.train import train
+
+        dataset = load_dataset(dataset_path)
+        model_cfg, train_cfg = self.configs(dataset, adapt=adapt)
+        key = digest({"data": str(dataset_path.resolve()), "model": to_dict(model_cfg), "train": to_dict(train_cfg),
+                      "seeds": self.seeds, "init": str(init_from) if init_from else None})
+        agent_dir = self.run_dir / "agents" / f"{name}-{key}"
+        done = agent_dir / "DONE"
+        if done.is_file():
+            return agent_dir
+        init_params = None
+        if init_from is not None:
+            _, _, init_params, _, _ = load_agent(init_from / "checkpoints")
+        self.log(f"training {name} ({len(self.seeds)} seeds, {train_cfg.num_steps} steps) in {agent_dir}")
+        train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=self.atlas(),
+              init_params=init_params, extra_meta={"agent": name}, progress=self.progress)
+        write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
+        return agent_dir
+
+    # -- evaluation ----------------------------------------------------------------------------
+    def teacher(self, name: str, **options):
+        from ltdt_jax.teachers import make_teacher
+
+        if name == "llm":
+            a = self.args
+            options = dict(dict(base_url=a.llm_base_url, model=a.llm_model, api_key_env=a.llm_api_key_env), **options)
+        return make_teacher(name, self.spec, pool=self.pool, **options)
+
+    def evaluation(self, agent_dir: Path, task_set: str, teacher: str, teacher_options: Mapping | None = None,
+                   eval_offset: int = EVAL_SEED_OFFSET) -> dict:
+        """Per-episode results of every seed's agent with one teacher (cached by key)."""
+        from ltdt_jax.checkpoint import load_agent
+        from ltdt_jax.evaluate import ModelPolicy, evaluate
+
+        options = dict(teacher_options or {})
+        key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": options,
+                      "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder})
+        out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
+        if out.is_file():
+            return json.loads(out.read_text())
+        model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
+        env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}))
+        seeds = [eval_offset + i for i in range(self.eval_episodes)]
+        report = evaluate(
+            self.args.env, ModelPolicy(model_cfg, params, stats), seeds, self.encoder,
+            teacher=self.teacher(teacher, **options), env_kwargs=env_kwargs,
+            target_return=train_cfg.target_return, return_scale=train_cfg.return_scale,
+            context_len=model_cfg.context_len, combine=self.args.combine, progress=self.progress,
+        )
+        result = {"agent": agent_dir.name, "teacher": teacher, "teacher_options": options, "task_set": task_set,
+                  "episodes": report.episodes, "per_agent": report.per_agent, "overall": report.overall,
+                  "teacher_stats": report.teacher_stats}
+        write_json(out, result)
+        return result
+
+
+# ---------------------------------------------------------------------------------------------
+# Results
+
+
+def write_results(run_dir: Path, command: str, rows: list[dict], episodes: list[dict], meta: Mapping,
+                  figure: Callable[[Path], None] | None = None, metric: str = "return") -> None:
+    """results.json / results.csv / episodes.csv / summary.md (+ figure.png), all atomically."""
+    write_json(run_dir / "results.json", {"command": command, **meta, "rows": rows, "episodes": episodes})
+    write_atomic(run_dir / "results.csv", _csv(rows))
+    write_atomic(run_dir / "episodes.csv", _csv(episodes))
+    write_atomic(run_dir / "summary.md", summary_markdown(command, rows, meta, metric))
+    if figure is not None:
+        tmp = run_dir / f".figure.{uuid.uuid4().hex[:6]}.png"
+        figure(tmp)
+        os.replace(tmp, run_dir / "figure.png")
+
+
+def _csv(rows: list[dict]) -> str:
+    if not rows:
+        return ""
+    fields = list(dict.fromkeys(k for r in rows for k in r))
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=fields)
+    writer.writeheader()
+    writer.writerows(rows)
+    return buf.getvalue()
+
+
+def summary_row(label: Mapping[str, Any], evaluation: Mapping) -> dict:
+    """A results row: labels plus mean / std / ci95 over runs of each metric."""
+    row = dict(label)
+    for metric, s in evaluation["overall"].items():
+        row[f"{metric}_mean"] = s["mean"]
+        row[f"{metric}_std"] = s["std"]
+        row[f"{metric}_ci95"] = s["ci95"]
+    row["runs"] = evaluation["overall"]["return"]["n"]
+    row["episodes_per_run"] = len(evaluation["episodes"]) // max(row["runs"], 1)
+    return row
+
+
+def episode_rows(label: Mapping[str, Any], evaluation: Mapping) -> list[dict]:
+    return [dict(label, **e) for e in evaluation["episodes"]]
+
+
+def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str) -> str:
+    label_keys = [k for k in rows[0] if not any(k.endswith(s) for s in ("_mean", "_std", "_ci95"))
+                  and k not in ("runs", "episodes_per_run")] if rows else []
+    lines = [f"# {command}: {meta.get('env', '')} ({meta.get('preset', '')})", ""]
+    lines.append(" ".join(f"{k}={v}" for k, v in meta.items() if k not in ("env", "preset")))
+    lines.append("")
+    head = label_keys + ["return", "success", "path-weighted", "runs x episodes"]
+    lines.append("| " + " | ".join(head) + " |")
+    lines.append("|" + "---|" * len(head))
+
+    def cell(row, m):
+        ci = row.get(f"{m}_ci95")
+        ci_text = "" if ci is None or not np.isfinite(ci) else f" ± {ci:.3f}"
+        return f"{row[f'{m}_mean']:.3f}{ci_text}"
+
+    for row in rows:
+        lines.append("| " + " | ".join([str(row[k]) for k in label_keys] + [
+            cell(row, "return"), cell(row, "success"), cell(row, "path_weighted_return"),
+            f"{row['runs']} x {row['episodes_per_run']}"]) + " |")
+    lines.append("")
+    lines.append("Mean over runs (seeds); ± is the 95% confidence half-width over runs.")
+    return "\n".join(lines) + "\n"
+
+
+def bar_figure(rows: list[dict], label_key: str, metric: str, title: str):
+    """Grouped bars with 95% error bars, one per row, in the style of the paper's figures."""
+
+    def draw(path: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(1.3 * len(rows) + 2, 3.6))
+        labels = [LABELS.get(r[label_key], str(r[label_key])) for r in rows]
+        means = [r[f"{metric}_mean"] for r in rows]
+        errs = [r[f"{metric}_ci95"] if np.isfinite(r[f"{metric}_ci95"]) else 0 for r in rows]
+        colors = plt.cm.viridis(np.linspace(0.15, 0.85, len(rows)))
+        ax.bar(labels, means, yerr=errs, capsize=4, color=colors)
+        ax.set_ylabel(metric.replace("_", " "))
+        ax.set_title(title)
+        ax.tick_params(axis="x", rotation=20)
+        fig.tight_layout()
+        fig.savefig(path, format="png", dpi=120)
+        plt.close(fig)
+
+    return draw
+
+
+def main_guard(run: Callable[[Sequence[str] | None], Any], argv=None):
+    """Run a command; turn a UsageError into a one-line message and exit code 2."""
+    try:
+        return run(argv)
+    except UsageError as err:
+        print(f"error: {err}", file=sys.stderr)
+        raise SystemExit(2)
