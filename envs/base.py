@@ -16,6 +16,8 @@ whose ``info`` dict carries what the data generator, the evaluator and the teach
                         path-weighted return ``r * L* / max(L, L*)``.
 Optional ``info`` keys:
     ``summary``         str: a short text summary of the true state, for an LLM teacher.
+    ``configuration``   str (on reset): the task configuration the episode belongs to, for the
+                        difficulty analysis (default: the task description).
     ``admissible``      int array (M, n_heads): the structured actions that are legal now; the
                         evaluator then picks the admissible row the action heads score highest.
     ``observation_text`` str: where ``EnvSpec.observation_text`` is set, the text observation;

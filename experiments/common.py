@@ -219,7 +219,7 @@ class Context:
     def datasets(self, task_set: str, num: int, settings: Sequence[str], seed_offset: int = 0) -> dict[str, Path]:
         """Datasets of ``num`` trajectories of ``task_set`` for each language setting (cached)."""
         from ltdt_jax.data import load_dataset
-        from ltdt_jax.generate import collect, write_language_datasets
+        from ltdt_jax.generate import write_language_datasets
 
         env = self.args.env
         key_fields = {
@@ -426,8 +426,10 @@ def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str)
     return "\n".join(lines) + "\n"
 
 
-def bar_figure(rows: list[dict], label_key: str, metric: str, title: str):
-    """Grouped bars with 95% error bars, one per row, in the style of the paper's figures."""
+def bar_figure(rows: list[dict], label_key, metric: str, title: str):
+    """Bars with 95% error bars, one per row, in the style of the paper's figures.
+
+    ``label_key`` names the row field that labels a bar, or is a function of the row."""
 
     def draw(path: Path) -> None:
         import matplotlib
@@ -436,7 +438,8 @@ def bar_figure(rows: list[dict], label_key: str, metric: str, title: str):
         import matplotlib.pyplot as plt
 
         fig, ax = plt.subplots(figsize=(1.3 * len(rows) + 2, 3.6))
-        labels = [LABELS.get(r[label_key], str(r[label_key])) for r in rows]
+        label = label_key if callable(label_key) else (lambda r: LABELS.get(r[label_key], str(r[label_key])))
+        labels = [label(r) for r in rows]
         means = [r[f"{metric}_mean"] for r in rows]
         errs = [r[f"{metric}_ci95"] if np.isfinite(r[f"{metric}_ci95"]) else 0 for r in rows]
         colors = plt.cm.viridis(np.linspace(0.15, 0.85, len(rows)))

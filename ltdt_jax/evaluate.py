@@ -12,6 +12,7 @@ one batch per step through the encoder's cache.
 from __future__ import annotations
 
 import dataclasses
+import functools
 import math
 from typing import Any, Mapping, Sequence
 
@@ -44,6 +45,18 @@ def summarise(values: Sequence[float]) -> dict[str, float]:
             "ci95": t95(n - 1) * std / math.sqrt(n) if n > 1 else float("nan"), "n": n}
 
 
+@functools.lru_cache(maxsize=None)
+def _policy_fn(model_cfg: ModelConfig):
+    """jit(vmap over agents) of the action outputs at the last context step; one per config, so
+    every policy of the same architecture shares the compiled function."""
+
+    def last_step(params, context, stats):
+        out = ltdt_model.apply(params, model_cfg, context, stats, train=False)
+        return [l[:, -1] for l in out["logits"]] if model_cfg.action_heads else out["action"][:, -1]
+
+    return jax.jit(jax.vmap(last_step, in_axes=(0, 0, None)))
+
+
 class ModelPolicy:
     """The LTDT agents of S seeds: one jitted call maps contexts [S, E, K, ...] to actions."""
 
@@ -52,12 +65,7 @@ class ModelPolicy:
         self.params = params
         self.stats = {k: jnp.asarray(v) for k, v in stats.items()}
         self.num_agents = int(jax.tree_util.tree_leaves(params)[0].shape[0])
-
-        def logits_one_agent(p, context, stats):
-            out = ltdt_model.apply(p, model_cfg, context, stats, train=False)
-            return [l[:, -1] for l in out["logits"]] if model_cfg.action_heads else out["action"][:, -1]
-
-        self._logits = jax.jit(jax.vmap(logits_one_agent, in_axes=(0, 0, None)))
+        self._logits = _policy_fn(model_cfg)
 
     def logits(self, context: Mapping[str, np.ndarray]):
         return self._logits(self.params, {k: jnp.asarray(v) for k, v in context.items()}, self.stats)
@@ -128,6 +136,9 @@ def evaluate(
     obs = [o for o, _ in resets]
     infos = [i for _, i in resets]
     expert_lengths = [i.get("expert_length") for i in infos]
+    # A task configuration groups episodes for the difficulty analysis: the environment's own
+    # label where it gives one, else the task description.
+    configurations = [str(i.get("configuration", i["task"])) for i in infos]
 
     first = np.asarray(obs[0])
     D = encoder.dim
@@ -200,7 +211,8 @@ def evaluate(
     for b in range(B):
         L_star = expert_lengths[b]
         pw = returns[b] * L_star / max(lengths[b], L_star) if L_star else float("nan")
-        episodes.append({"agent": b // E, "episode_seed": seeds[b], "return": float(returns[b]),
+        episodes.append({"agent": b // E, "episode_seed": seeds[b], "configuration": configurations[b],
+                         "return": float(returns[b]),
                          "success": float(success[b]), "length": int(lengths[b]),
                          "expert_length": L_star, "path_weighted_return": float(pw)})
     per_agent = []

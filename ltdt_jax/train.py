@@ -40,11 +40,23 @@ class DeviceData(NamedTuple):
     obs_text_ids: jax.Array  # [N, T] rows of lang_table (zeros when unused)
     lang_table: jax.Array  # [U, D]
     lengths: jax.Array  # [N]
-    starts: jax.Array  # [num_steps, 2]: (trajectory, t) of every real step = every window start
+    starts: jax.Array  # [P, 2]: (trajectory, t) of every real step = every window start (padded)
+    num_starts: jax.Array  # []: the number of real rows of ``starts``
+
+
+def _bucket(n: int, minimum: int = 1024) -> int:
+    """Round a size up to a power of two, so that datasets which differ only in their number of
+    distinct sentences or real steps share one compiled train step."""
+    return max(minimum, 1 << max(n - 1, 0).bit_length())
+
+
+def _pad_rows(x: np.ndarray, rows: int) -> np.ndarray:
+    return np.concatenate([x, np.zeros((rows - len(x), *x.shape[1:]), x.dtype)]) if rows > len(x) else x
 
 
 def to_device(dataset: Dataset, return_scale: float) -> DeviceData:
     traj, t = np.nonzero(dataset.valid)
+    starts = np.stack([traj, t], 1).astype(np.int32)
     obs_text = dataset.obs_text_ids if dataset.obs_text_ids is not None else np.zeros_like(dataset.lang_ids)
     return DeviceData(
         states=jnp.asarray(dataset.states),
@@ -53,9 +65,10 @@ def to_device(dataset: Dataset, return_scale: float) -> DeviceData:
         task=jnp.asarray(dataset.task_table[dataset.task_ids]),
         lang_ids=jnp.asarray(dataset.lang_ids),
         obs_text_ids=jnp.asarray(obs_text),
-        lang_table=jnp.asarray(dataset.lang_table),
+        lang_table=jnp.asarray(_pad_rows(dataset.lang_table, _bucket(len(dataset.lang_table)))),
         lengths=jnp.asarray(dataset.lengths.astype(np.int32)),
-        starts=jnp.asarray(np.stack([traj, t], 1).astype(np.int32)),
+        starts=jnp.asarray(_pad_rows(starts, _bucket(len(starts)))),
+        num_starts=jnp.asarray(len(starts), jnp.int32),
     )
 
 
@@ -68,7 +81,7 @@ def sample_windows(data: DeviceData, key: jax.Array, batch_size: int, context_le
     that runs past the trajectory's end is shifted right and padded on the left.
     """
     K = context_len
-    pick = jax.random.randint(key, (batch_size,), 0, data.starts.shape[0])
+    pick = jax.random.randint(key, (batch_size,), 0, data.num_starts)
     traj, start = data.starts[pick, 0], data.starts[pick, 1]  # [B]
     width = jnp.minimum(K, data.lengths[traj] - start)  # real steps in the window
     offsets = jnp.arange(K)[None] - (K - width)[:, None]  # [B, K], < 0 on padding

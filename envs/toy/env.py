@@ -57,6 +57,7 @@ class ToyEnv(gym.Env):
         self.t = 0
         info = self._info(None)
         info["expert_length"] = int(np.abs(self.goal - self.agent).sum())
+        info["configuration"] = f"goal {info['expert_length']} steps away"
         return self.agent.astype(np.float32), info
 
     def step(self, action):

@@ -1,0 +1,71 @@
+"""Aligned evaluation (the paper's appendix table): each agent evaluated with the language type
+it was trained on (and, for RQ2, adapted with it too), beside the online-teacher evaluation.
+
+    python -m experiments.aligned --env homegrid --rq 1
+    python -m experiments.aligned --env messenger --rq 2 --shots 20
+"""
+from __future__ import annotations
+
+from experiments.common import (LABELS, RQ1_SETTINGS, RQ2_SETTINGS, Context, UsageError, add_teacher_args, bar_figure,
+                                base_parser, check_common, episode_rows, main_guard, summary_row, write_results)
+from experiments.rq2 import adapted_agents
+
+
+def parse(argv=None):
+    p = base_parser(__doc__.splitlines()[0])
+    add_teacher_args(p)
+    p.add_argument("--rq", type=int, default=1, help="1: seen tasks; 2: unseen task after adaptation")
+    p.add_argument("--shots", type=int, default=20, help="adaptation trajectories (RQ2)")
+    args = p.parse_args(argv)
+    check_common(args)
+    if args.rq not in (1, 2):
+        raise UsageError(f"--rq must be 1 or 2, got {args.rq}")
+    return args
+
+
+def run(argv=None) -> dict:
+    args = parse(argv)
+    ctx = Context(args, "aligned")
+    rows, episodes = [], []
+
+    def add(setting, agent, task_set):
+        aligned = ctx.evaluation(agent, task_set, "none") if setting == "none" else \
+            ctx.evaluation(agent, task_set, "aligned", {"setting": setting})
+        online = ctx.evaluation(agent, task_set, args.teacher)
+        for kind, evaluation in (("aligned", aligned), (args.teacher, online)):
+            label = {"setting": setting, "evaluation": kind}
+            rows.append(summary_row(label, evaluation))
+            episodes.extend(episode_rows(label, evaluation))
+
+    if args.rq == 1:
+        num = args.trajectories or ctx.sizes.rq1_trajectories
+        datasets = ctx.datasets("rq1", num, RQ1_SETTINGS)
+        for setting in RQ1_SETTINGS:
+            add(setting, ctx.agent(f"rq1-{setting}", datasets[setting]), "rq1")
+    else:
+        # Aligned: adapt with each agent's own language; online: the paper's pool-H+F adaptation.
+        own, num = adapted_agents(ctx, RQ2_SETTINGS, [args.shots], adapt_setting=None)
+        paper, _ = adapted_agents(ctx, RQ2_SETTINGS, [args.shots], adapt_setting="pool_hf")
+        for setting in RQ2_SETTINGS:
+            agent = own[(setting, args.shots)]
+            evaluation = ctx.evaluation(agent, "rq2_adapt", "none") if setting == "none" else \
+                ctx.evaluation(agent, "rq2_adapt", "aligned", {"setting": setting})
+            online = ctx.evaluation(paper[(setting, args.shots)], "rq2_adapt", args.teacher)
+            for kind, ev in (("aligned adapt & eval", evaluation), (args.teacher, online)):
+                label = {"setting": setting, "evaluation": kind}
+                rows.append(summary_row(label, ev))
+                episodes.extend(episode_rows(label, ev))
+    meta = {"env": args.env, "preset": args.preset, "rq": args.rq, "seeds": list(ctx.seeds),
+            "eval_episodes": ctx.eval_episodes, "teacher": args.teacher}
+    write_results(ctx.run_dir, "aligned", rows, episodes, meta,
+                  bar_figure(rows, lambda r: f"{LABELS[r['setting']]}\n({r['evaluation']})", "return", f"{args.env} RQ{args.rq}: aligned vs online evaluation"))
+    print((ctx.run_dir / "summary.md").read_text())
+    return {"run_dir": ctx.run_dir, "rows": rows}
+
+
+def main(argv=None):
+    return main_guard(run, argv)
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,109 @@
+"""Efficiency gain against task difficulty (the paper's scatter with a quadratic fit).
+
+Efficiency is the path-weighted return r * L* / max(L, L*). For each task configuration, the gain
+is the pool-H+F agent's mean efficiency minus the no-language agent's, and the difficulty is the
+no-language agent's success rate there (lower = harder).
+
+    python -m experiments.difficulty --env homegrid
+"""
+from __future__ import annotations
+
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+
+from experiments.common import Context, add_teacher_args, base_parser, check_common, main_guard, write_json
+
+
+def parse(argv=None):
+    p = base_parser(__doc__.splitlines()[0])
+    add_teacher_args(p)
+    p.add_argument("--min-episodes", type=int, default=2, help="skip configurations with fewer episodes per agent")
+    args = p.parse_args(argv)
+    check_common(args)
+    return args
+
+
+def per_configuration(evaluation) -> dict[str, dict[str, float]]:
+    groups = defaultdict(list)
+    for e in evaluation["episodes"]:
+        groups[e["configuration"]].append(e)
+    return {c: {"success": float(np.mean([e["success"] for e in es])),
+                "efficiency": float(np.nanmean([e["path_weighted_return"] for e in es])),
+                "episodes": len(es)} for c, es in groups.items()}
+
+
+def run(argv=None) -> dict:
+    args = parse(argv)
+    ctx = Context(args, "difficulty")
+    num = args.trajectories or ctx.sizes.rq1_trajectories
+    datasets = ctx.datasets("rq1", num, ["none", "pool_hf"])
+    base = per_configuration(ctx.evaluation(ctx.agent("rq1-none", datasets["none"]), "rq1", args.teacher))
+    lang = per_configuration(ctx.evaluation(ctx.agent("rq1-pool_hf", datasets["pool_hf"]), "rq1", args.teacher))
+    rows = []
+    for config in sorted(set(base) & set(lang)):
+        if min(base[config]["episodes"], lang[config]["episodes"]) < args.min_episodes * len(ctx.seeds):
+            continue
+        rows.append({"configuration": config, "difficulty": 1.0 - base[config]["success"],
+                     "no_language_success": base[config]["success"],
+                     "efficiency_gain": lang[config]["efficiency"] - base[config]["efficiency"],
+                     "episodes": base[config]["episodes"]})
+    fit = None
+    if len(rows) >= 3:
+        x = np.array([r["difficulty"] for r in rows])
+        y = np.array([r["efficiency_gain"] for r in rows])
+        fit = np.polyfit(x, y, 2).tolist() if np.ptp(x) > 0 else None
+    meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
+            "eval_episodes": ctx.eval_episodes, "teacher": args.teacher, "quadratic_fit": fit,
+            "configurations": len(rows)}
+    write_json(ctx.run_dir / "results.json", {"command": "difficulty", **meta, "rows": rows})
+    _write_outputs(ctx.run_dir, rows, meta, fit, args.env)
+    print((ctx.run_dir / "summary.md").read_text())
+    return {"run_dir": ctx.run_dir, "rows": rows, "fit": fit}
+
+
+def _write_outputs(run_dir: Path, rows, meta, fit, env):
+    from experiments.common import _csv, write_atomic
+
+    write_atomic(run_dir / "results.csv", _csv(rows))
+    write_atomic(run_dir / "episodes.csv", _csv(rows))
+    lines = [f"# difficulty: {env} ({meta['preset']})", "",
+             f"{len(rows)} task configurations; quadratic fit of gain on difficulty: "
+             + ("none (fewer than 3 configurations or one difficulty)" if fit is None else
+                " ".join(f"{c:+.3f}x^{2 - i}" for i, c in enumerate(fit))), "",
+             "| configuration | difficulty (1 - no-language success) | efficiency gain |", "|---|---|---|"]
+    for r in sorted(rows, key=lambda r: r["difficulty"]):
+        lines.append(f"| {r['configuration'][:60]} | {r['difficulty']:.3f} | {r['efficiency_gain']:+.3f} |")
+    write_atomic(run_dir / "summary.md", "\n".join(lines) + "\n")
+
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(5, 3.6))
+    x = np.array([r["difficulty"] for r in rows])
+    y = np.array([r["efficiency_gain"] for r in rows])
+    ax.scatter(x, y, s=14, alpha=0.7)
+    if fit is not None:
+        grid = np.linspace(x.min(), x.max(), 100)
+        ax.plot(grid, np.polyval(fit, grid), color="C3", label="quadratic fit")
+        ax.legend(fontsize=8)
+    ax.axhline(0, color="grey", lw=0.5)
+    ax.set_xlabel("task difficulty (1 - no-language success rate)")
+    ax.set_ylabel("efficiency gain (path-weighted return)")
+    ax.set_title(f"{env}: efficiency gain vs difficulty")
+    fig.tight_layout()
+    tmp = run_dir / ".figure.tmp.png"
+    fig.savefig(tmp, format="png", dpi=120)
+    plt.close(fig)
+    tmp.replace(run_dir / "figure.png")
+
+
+def main(argv=None):
+    return main_guard(run, argv)
+
+
+if __name__ == "__main__":
+    main()

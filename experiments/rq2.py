@@ -1,0 +1,99 @@
+"""RQ2: which pre-training language adapts fastest to an unseen task?
+
+Pre-trains four agents (no language, pool H, pool F, pool H+F) on the seen tasks, adapts each on
+N trajectories of the unseen task worded with pool H+F (as the paper does for every agent), and
+evaluates them on the unseen task with the online teacher.
+
+    python -m experiments.rq2 --env messenger --shots 5 10 20
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from experiments.common import (ADAPT_SEED_OFFSET, LABELS, RQ2_SETTINGS, Context, UsageError, add_teacher_args,
+                                base_parser, check_common, episode_rows, main_guard, summary_row, write_results)
+
+
+def parse(argv=None):
+    p = base_parser(__doc__.splitlines()[0])
+    add_teacher_args(p)
+    p.add_argument("--shots", type=int, nargs="+", default=[5, 10, 20], help="adaptation trajectories (several allowed)")
+    p.add_argument("--settings", nargs="+", default=list(RQ2_SETTINGS), help="pre-training language settings")
+    p.add_argument("--adapt-setting", default="pool_hf", help="language of the adaptation data (paper: pool_hf)")
+    args = p.parse_args(argv)
+    check_common(args)
+    if any(n < 1 for n in args.shots):
+        raise UsageError(f"--shots must be positive, got {args.shots}")
+    from envs.language import SETTINGS
+
+    bad = [s for s in args.settings + [args.adapt_setting] if s not in SETTINGS]
+    if bad:
+        raise UsageError(f"unknown language setting(s) {bad}; choose from {', '.join(SETTINGS)}")
+    return args
+
+
+def adapted_agents(ctx: Context, settings, shots, adapt_setting=None):
+    """{(setting, n): adapted agent dir}; ``adapt_setting=None`` adapts with each agent's own language."""
+    num = ctx.args.trajectories or ctx.sizes.rq2_pretrain_trajectories
+    pretrain = ctx.datasets("rq2_pretrain", num, settings)
+    out = {}
+    for setting in settings:
+        base = ctx.agent(f"rq2-pretrain-{setting}", pretrain[setting])
+        for n in shots:
+            language = adapt_setting or setting
+            adapt = ctx.datasets("rq2_adapt", n, [language], seed_offset=ADAPT_SEED_OFFSET)[language]
+            out[(setting, n)] = ctx.agent(f"rq2-{setting}-adapt{n}-{language}", adapt, init_from=base, adapt=True)
+    return out, num
+
+
+def run(argv=None) -> dict:
+    args = parse(argv)
+    ctx = Context(args, "rq2")
+    agents, num = adapted_agents(ctx, args.settings, args.shots, args.adapt_setting)
+    rows, episodes = [], []
+    for (setting, n), agent in agents.items():
+        evaluation = ctx.evaluation(agent, "rq2_adapt", args.teacher)
+        label = {"setting": setting, "shots": n, "teacher": args.teacher}
+        rows.append(summary_row(label, evaluation))
+        episodes += episode_rows(label, evaluation)
+    meta = {"env": args.env, "preset": args.preset, "pretrain_trajectories": num, "shots": args.shots,
+            "seeds": list(ctx.seeds), "eval_episodes": ctx.eval_episodes, "teacher": args.teacher,
+            "adapt_setting": args.adapt_setting}
+    write_results(ctx.run_dir, "rq2", rows, episodes, meta, shots_figure(rows, f"RQ2 {args.env}: unseen task"))
+    print((ctx.run_dir / "summary.md").read_text())
+    return {"run_dir": ctx.run_dir, "rows": rows}
+
+
+def shots_figure(rows, title, metric="return"):
+    def draw(path: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3.6))
+        for setting in dict.fromkeys(r["setting"] for r in rows):
+            mine = sorted((r for r in rows if r["setting"] == setting), key=lambda r: r["shots"])
+            x = [r["shots"] for r in mine]
+            y = np.array([r[f"{metric}_mean"] for r in mine])
+            err = np.array([r[f"{metric}_ci95"] if np.isfinite(r[f"{metric}_ci95"]) else 0 for r in mine])
+            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=LABELS.get(setting, setting))
+        ax.set_xlabel("adaptation trajectories (shots)")
+        ax.set_ylabel(metric.replace("_", " "))
+        ax.set_title(title)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, format="png", dpi=120)
+        plt.close(fig)
+
+    return draw
+
+
+def main(argv=None):
+    return main_guard(run, argv)
+
+
+if __name__ == "__main__":
+    main()

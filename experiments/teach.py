@@ -1,0 +1,350 @@
+"""Teach a trained agent live: you are its teacher, typing one sentence of feedback per step.
+
+    python -m experiments.teach --env homegrid --checkpoint runs/rq1-homegrid-smoke/agents/rq1-pool_hf-<key>
+
+Each step shows the environment (``env.render_text()``, or ALFWorld's text), the task and what the
+agent just did, then reads a line: your feedback for this step, which the agent sees at the
+language token before it chooses its next action, exactly where the evaluator's teacher speaks
+(hindsight on the action just taken, foresight on the next one, in one sentence). Before the first
+action you may give guidance. An empty line is silence (the embedding of "", as in training).
+
+    :expert   show the expert's next action (and the template foresight for it) as a hint
+    :help     show these commands
+    :q        stop the episode (so does the end of the input)
+
+The context window is the evaluator's (``ContextBuffer`` below mirrors ``ltdt_jax.evaluate``): the
+last K steps right-aligned, returns-to-go starting at the agent's target return and dropping by
+reward / return_scale, your sentences embedded by the same frozen encoder through its cache.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+from typing import Any, Mapping, TextIO
+
+import numpy as np
+
+from envs.registry import KNOWN_ENVS
+from experiments.common import EVAL_ENV_KWARGS, EVAL_SEED_OFFSET, UsageError, main_guard
+
+COMMANDS = {":expert": "show the expert's next action as a hint", ":help": "show these commands",
+            ":q": "stop the episode"}
+
+
+# ---------------------------------------------------------------------------------------------
+# The evaluator's context window, for one or many episodes that step together
+
+
+class ContextBuffer:
+    """The last K steps of B episodes, right-aligned and left-padded, as ``ltdt_jax.evaluate``
+    builds them: ``push`` a step (state, return-to-go, language, timestep) before the policy
+    call, ``record_actions`` after it. ``context`` gives the policy's input [S, E, K, ...].
+
+    Arrays (``self.arrays``): states [B, K, *state], actions [B, K, A], rtg [B, K],
+    lang [B, K, D], timesteps [B, K], mask [B, K] (False on padding), obs_text [B, K, D] if asked.
+    """
+
+    def __init__(self, num_envs: int, context_len: int, state_example: np.ndarray, lang_dim: int,
+                 num_heads: int, action_dtype=np.int32, obs_text: bool = False):
+        B, K = num_envs, context_len
+        state = np.asarray(state_example)
+        self.arrays = {
+            "states": np.zeros((B, K, *state.shape), state.dtype),
+            "actions": np.zeros((B, K, num_heads), action_dtype),
+            "rtg": np.zeros((B, K), np.float32),
+            "lang": np.zeros((B, K, lang_dim), np.float32),
+            "timesteps": np.zeros((B, K), np.int32),
+            "mask": np.zeros((B, K), bool),
+        }
+        if obs_text:
+            self.arrays["obs_text"] = np.zeros((B, K, lang_dim), np.float32)
+        self.num_pushed = 0
+
+    @classmethod
+    def for_spec(cls, spec, num_envs: int, context_len: int, state_example: np.ndarray, lang_dim: int):
+        # Every environment here has categorical heads; A = 1 is the evaluator's fallback too.
+        action_dtype = np.int32 if spec.action_heads else np.float32
+        return cls(num_envs, context_len, state_example, lang_dim, len(spec.action_heads) or 1, action_dtype,
+                   obs_text=spec.observation_text)
+
+    def push(self, states: np.ndarray, rtg: np.ndarray, lang: np.ndarray, timestep: int,
+             obs_text: np.ndarray | None = None) -> None:
+        """Append one step for all B episodes: states [B, *state], rtg [B], lang [B, D]; the action
+        slot is 0 until ``record_actions``."""
+        a = self.arrays
+        if self.num_pushed:
+            for arr in a.values():
+                arr[:, :-1] = arr[:, 1:].copy()
+        a["states"][:, -1] = states
+        a["rtg"][:, -1] = rtg
+        a["lang"][:, -1] = lang
+        a["timesteps"][:, -1] = timestep
+        a["mask"][:, -1] = True
+        a["actions"][:, -1] = 0
+        if "obs_text" in a:
+            if obs_text is None:
+                raise ValueError("this environment has text observations: pass obs_text [B, D] to push()")
+            a["obs_text"][:, -1] = obs_text
+        self.num_pushed += 1
+
+    def record_actions(self, actions: np.ndarray) -> None:
+        """The actions [B, A] the policy chose at the newest step."""
+        a = self.arrays["actions"]
+        a[:, -1] = np.asarray(actions).reshape(a.shape[0], a.shape[2])
+
+    def context(self, task: np.ndarray, num_agents: int = 1) -> dict[str, np.ndarray]:
+        """The policy's input: every array as [S, E, K, ...] (B = S * E, agent-major), task [S, E, D]."""
+        B = self.arrays["mask"].shape[0]
+        if B % num_agents:
+            raise ValueError(f"{B} episodes do not split into {num_agents} agents")
+        E = B // num_agents
+        out = {k: v.reshape(num_agents, E, *v.shape[1:]).copy() for k, v in self.arrays.items()}
+        out["task"] = np.asarray(task, np.float32).reshape(num_agents, E, -1)
+        return out
+
+
+def env_action(spec, action_row: np.ndarray):
+    """What ``env.step`` takes, from one row [A] of the policy's output (as the evaluator does)."""
+    return action_row if len(action_row) > 1 or not spec.action_heads else int(action_row[0])
+
+
+# ---------------------------------------------------------------------------------------------
+# Command line
+
+
+def parse(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
+                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p.add_argument("--env", required=True, help=f"environment, one of: {', '.join(KNOWN_ENVS)}")
+    p.add_argument("--checkpoint", type=Path, required=True,
+                   help="a trained agent: its directory (runs/<command>/agents/<name>) or its checkpoints/ folder")
+    p.add_argument("--seed", type=int, default=EVAL_SEED_OFFSET,
+                   help="episode seed (training data uses seeds from 0; the default is the first evaluation seed)")
+    p.add_argument("--agent", type=int, default=0, help="which of the checkpoint's seed-stacked agents (0-based)")
+    p.add_argument("--task-set", default=None, help="task set to draw the episode from (default: the agent's training set)")
+    p.add_argument("--encoder", default="all-MiniLM-L6-v2",
+                   help="sentence encoder; must be the one the agent was trained with")
+    p.add_argument("--combine", default=None, choices=("join", "mean"),
+                   help="how (hindsight, foresight) pairs are embedded (default: the agent's training data's)")
+    p.add_argument("--max-steps", type=int, default=None, help="episode cap (default: the environment's)")
+    p.add_argument("--top", type=int, default=3, help="show the agent's top actions with their probabilities (0: off)")
+    args = p.parse_args(argv)
+    if args.env not in KNOWN_ENVS:
+        raise UsageError(f"unknown environment {args.env!r}; choose one of: {', '.join(KNOWN_ENVS)}")
+    if args.max_steps is not None and args.max_steps < 1:
+        raise UsageError(f"--max-steps must be at least 1, got {args.max_steps}")
+    if args.agent < 0:
+        raise UsageError(f"--agent must be 0 or more, got {args.agent}")
+    args.checkpoint = checkpoint_dir(args.checkpoint)
+    return args
+
+
+def checkpoint_dir(path: Path) -> Path:
+    """The Orbax folder of an agent directory or of itself; a UsageError if it holds no checkpoint
+    (checked before Orbax is asked, since its manager creates a missing folder)."""
+    path = Path(path)
+    if not path.is_dir():
+        raise UsageError(f"--checkpoint {path} is not a directory; pass a trained agent's directory "
+                         "(runs/<command>-<env>-<preset>/agents/<name>) or its checkpoints/ folder")
+    for candidate in (path / "checkpoints", path):
+        if candidate.is_dir() and any(p.is_dir() and p.name.isdigit() for p in candidate.iterdir()):
+            return candidate
+    raise UsageError(f"--checkpoint {path} holds no checkpoint (no numbered step folder in it or in "
+                     f"{path / 'checkpoints'}); train an agent first, e.g. python -m experiments.rq1")
+
+
+def load_teachable(args):
+    """(spec, model_cfg, train_cfg, ModelPolicy of one agent, encoder, combine, task set, meta)."""
+    import jax
+
+    from envs.registry import get_spec
+    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.embedding import SentenceEncoder
+    from ltdt_jax.evaluate import ModelPolicy
+
+    model_cfg, train_cfg, params, stats, meta = load_agent(args.checkpoint)
+    data_meta = meta.get("dataset", {})
+    trained_env = data_meta.get("env")
+    if trained_env is not None and trained_env != args.env:
+        raise UsageError(f"the agent in {args.checkpoint} was trained on {trained_env!r}, not {args.env!r}; "
+                         f"pass --env {trained_env}")
+    seeds = meta.get("seeds", [])
+    if args.agent >= len(seeds):
+        raise UsageError(f"the checkpoint holds {len(seeds)} agent(s) (training seeds {seeds}); "
+                         f"pass --agent between 0 and {len(seeds) - 1}")
+    spec = get_spec(args.env)
+    encoder = SentenceEncoder(args.encoder, empty=data_meta.get("empty_embedding", "encoder"))
+    trained_model = data_meta.get("embedding_model")
+    if trained_model is not None and trained_model != encoder.model_id:
+        raise UsageError(f"the agent was trained on embeddings of {trained_model!r}, but --encoder "
+                         f"{args.encoder!r} is {encoder.model_id!r}; pass the same encoder")
+    task_set = args.task_set or data_meta.get("task_set") or "rq1"
+    if task_set not in spec.tasks:
+        raise UsageError(f"unknown task set {task_set!r} for {args.env}; choose one of: {', '.join(spec.tasks)}")
+    combine = args.combine or data_meta.get("combine", "join")
+    one = jax.tree_util.tree_map(lambda x: x[args.agent:args.agent + 1], params)  # keep the seed axis: S = 1
+    policy = ModelPolicy(model_cfg, one, stats)
+    return spec, model_cfg, train_cfg, policy, encoder, combine, task_set, meta
+
+
+# ---------------------------------------------------------------------------------------------
+# The session
+
+
+def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) -> dict:
+    """Teach one episode; returns its record (per step: the sentence typed, the language vector
+    fed, the action and its probabilities) and the episode's return / success."""
+    args = parse(argv)
+    stdin = sys.stdin if stdin is None else stdin
+    out = sys.stdout if stdout is None else stdout
+    spec, model_cfg, train_cfg, policy, encoder, combine, task_set, meta = load_teachable(args)
+    from envs.language import load_pool
+
+    pool = load_pool(spec.pool_path)
+    env_kwargs = dict(spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(args.env, {}))
+    env = spec.make_env(**env_kwargs)
+    max_steps = args.max_steps or spec.max_episode_steps
+    say = lambda text="": print(text, file=out, flush=True)  # noqa: E731
+
+    obs, info = env.reset(seed=args.seed)
+    expert_length = info.get("expert_length")
+    buffer = ContextBuffer.for_spec(spec, 1, model_cfg.context_len, obs, encoder.dim)
+    task = encoder.encode([info["task"]])  # [1, D]
+    rtg = train_cfg.target_return / train_cfg.return_scale
+    setting = meta.get("dataset", {}).get("language_setting", "?")
+    say(f"Teaching agent {args.agent} ({meta.get('agent', args.checkpoint.parent.name)}, trained with "
+        f"'{setting}' language) on {args.env}, episode seed {args.seed}.")
+    say("Type one sentence of feedback per step; an empty line is silence. " + _commands_text())
+    if model_cfg.readout == "state":
+        say("(This agent reads its action at the state token, as the official code does, so a sentence "
+            "reaches it from its next action on.)")
+
+    steps, episode_return, success, last_action, reward, quit_early = [], 0.0, False, None, 0.0, False
+    for t in range(max_steps):
+        say(f"\n--- step {t} " + "-" * 40)
+        say(_render(env, obs, info))
+        say(f"Task: {info['task']}")
+        if last_action is not None:
+            say(f"The agent did: {_action_text(env, last_action)} (reward {reward:g}, return so far {episode_return:g})")
+        text = _ask(stdin, out, "guidance> " if t == 0 else "feedback> ", env, info, pool)
+        if text is None:
+            quit_early = True
+            break
+        lang = encoder.encode_parts([(text, "")], combine=combine)  # [1, D]; a merged sentence sits first
+        obs_text = encoder.encode([str(info.get("observation_text", ""))]) if spec.observation_text else None
+        buffer.push(np.asarray(obs)[None], np.float32(rtg), lang, t, obs_text)
+        context = buffer.context(task)
+        head_logits = policy.logits(context)
+        action_row = np.asarray(policy(context, [info])).reshape(-1)
+        buffer.record_actions(action_row[None])
+        probs = _probabilities(head_logits)
+        last_action = env_action(spec, action_row)
+        say(f"The agent chooses: {_action_text(env, last_action)}" + _top_text(env, probs, args.top))
+        steps.append({"t": t, "text": text, "lang": lang[0], "action": action_row.copy(), "probs": probs,
+                      "context": context})
+        obs, reward, terminated, truncated, info = env.step(last_action)
+        episode_return += float(reward)
+        rtg -= float(reward) / train_cfg.return_scale
+        success |= bool(info.get("success", False))
+        if terminated or truncated:
+            say(f"\n--- after step {t} " + "-" * 34)
+            say(_render(env, obs, info))
+            say(f"The agent did: {_action_text(env, last_action)} (reward {reward:g})")
+            break
+    ended = "stopped by you" if quit_early else ("task done" if success else f"not done after {len(steps)} steps")
+    expert_text = f" (the expert needs {expert_length})" if expert_length else ""
+    say(f"\nEpisode over, {ended}: return {episode_return:g}, success {success}, {len(steps)} steps{expert_text}.")
+    if hasattr(env, "close"):
+        env.close()
+    return {"return": episode_return, "success": success, "steps": steps, "quit": quit_early,
+            "expert_length": expert_length,
+            "seed": args.seed, "agent": args.agent, "combine": combine, "task_set": task_set}
+
+
+def _commands_text() -> str:
+    return "Commands: " + "; ".join(f"{k} {v}" for k, v in COMMANDS.items()) + "."
+
+
+def _ask(stdin: TextIO, out: TextIO, prompt: str, env, info: Mapping, pool) -> str | None:
+    """One line of feedback, after any commands; None to stop (":q" or the end of the input)."""
+    interactive = stdin is sys.stdin and stdin.isatty()
+    while True:
+        if interactive:
+            try:
+                line = input(prompt)
+            except EOFError:
+                return None
+        else:
+            print(prompt, end="", file=out, flush=True)
+            line = stdin.readline()
+            if not line:  # end of the input
+                print("(end of input)", file=out, flush=True)
+                return None
+            print(line.rstrip("\n"), file=out, flush=True)  # echo, so a transcript reads like a session
+        raw = line.rstrip("\n")
+        text = raw.strip()
+        if not raw.startswith(":"):  # " :)" is a sentence; ":q" is a command
+            return text
+        if text == ":q":
+            return None
+        if text == ":help":
+            print(_commands_text(), file=out, flush=True)
+            continue
+        if text == ":expert":
+            print(_expert_hint(env, info, pool), file=out, flush=True)
+            continue
+        print(f"unknown command {text!r}. {_commands_text()} (to say something starting with ':', "
+              "put a space before it)", file=out, flush=True)
+
+
+def _expert_hint(env, info: Mapping, pool) -> str:
+    expert = info.get("expert_action")
+    if expert is None:
+        return "The expert has no action here."
+    hint = f"The expert's next action: {_action_text(env, expert)}."
+    foresight = info.get("foresight")
+    if foresight is not None:
+        try:
+            hint += f' (Its template foresight: "{pool.template_text(foresight)}")'
+        except (KeyError, ValueError):
+            pass  # a foresight key the pool lacks is the environment's bug, not the person's
+    return hint
+
+
+def _render(env, obs, info: Mapping) -> str:
+    if hasattr(env, "render_text"):
+        return env.render_text()
+    if info.get("observation_text"):
+        return str(info["observation_text"])
+    return np.array2string(np.asarray(obs), threshold=200)
+
+
+def _action_text(env, action) -> str:
+    if hasattr(env, "action_text"):
+        return env.action_text(action)
+    return str(np.asarray(action).tolist())
+
+
+def _probabilities(head_logits: Any) -> list[np.ndarray]:
+    """Per action head, the agent's action probabilities at the newest step: [n_classes] each."""
+    import jax
+
+    heads = head_logits if isinstance(head_logits, (list, tuple)) else [head_logits]
+    return [np.asarray(jax.nn.softmax(np.asarray(h).reshape(-1, np.asarray(h).shape[-1])[0])) for h in heads]
+
+
+def _top_text(env, probs: list[np.ndarray], top: int) -> str:
+    if top <= 0 or len(probs) != 1:  # several heads: their joint is scored over admissible rows
+        return ""
+    p = probs[0]
+    best = np.argsort(-p)[:top]
+    return "   [" + ", ".join(f"{_action_text(env, int(a))} {p[a]:.2f}" for a in best) + "]"
+
+
+def main(argv=None):
+    return main_guard(run, argv)
+
+
+if __name__ == "__main__":
+    main()

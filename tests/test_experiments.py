@@ -1,0 +1,118 @@
+"""The experiment commands, in-process on tiny sizes: outputs, resume, and input errors."""
+import json
+
+import pytest
+
+import experiments.common as common
+from experiments import aligned, corrupted, difficulty, frequency, rq1, rq2
+
+FAST = ["--no-progress", "--train-steps", "60", "--eval-episodes", "6", "--trajectories", "40", "--seeds", "0", "1"]
+OUTPUTS = ("config.json", "results.json", "results.csv", "episodes.csv", "summary.md", "figure.png")
+
+
+def assert_outputs(run_dir):
+    for name in OUTPUTS:
+        assert (run_dir / name).is_file() and (run_dir / name).stat().st_size > 0, name
+    assert not list(run_dir.glob(".*.tmp"))
+
+
+@pytest.fixture(scope="module")
+def toy_run(tmp_path_factory):
+    """One shared run directory: the later commands reuse the rq1 agents they need."""
+    run_dir = tmp_path_factory.mktemp("toy")
+    out = rq1.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
+    return run_dir, out
+
+
+def test_rq1_writes_every_output_with_one_row_per_setting(toy_run):
+    run_dir, out = toy_run
+    assert_outputs(run_dir)
+    results = json.loads((run_dir / "results.json").read_text())
+    assert [r["setting"] for r in results["rows"]] == list(common.RQ1_SETTINGS)
+    assert all(r["runs"] == 2 and r["episodes_per_run"] == 6 for r in results["rows"])
+    assert len(results["episodes"]) == 5 * 2 * 6
+    assert "| pool_hf |" in (run_dir / "summary.md").read_text()
+
+
+def test_finished_work_is_skipped_on_rerun(toy_run, monkeypatch):
+    run_dir, _ = toy_run
+    calls = []
+    import ltdt_jax.evaluate
+    import ltdt_jax.train
+
+    monkeypatch.setattr(ltdt_jax.train, "train", lambda *a, **k: calls.append("train"))
+    monkeypatch.setattr(ltdt_jax.evaluate, "evaluate", lambda *a, **k: calls.append("evaluate"))
+    rq1.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
+    assert calls == []
+
+
+def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
+    import ltdt_jax.train
+
+    real_train, trained = ltdt_jax.train.train, []
+
+    def flaky(*args, **kwargs):
+        if len(trained) == 2:
+            raise KeyboardInterrupt  # Ctrl-C during the third agent
+        trained.append(args[3])
+        return real_train(*args, **kwargs)
+
+    monkeypatch.setattr(ltdt_jax.train, "train", flaky)
+    argv = ["--env", "toy", "--run-dir", str(tmp_path), "--settings", "none", "template_f", "pool_hf", *FAST]
+    with pytest.raises(KeyboardInterrupt):
+        rq1.run(argv)
+    done_before = sorted(p.parent.name for p in (tmp_path / "agents").glob("*/DONE"))
+    assert len(done_before) == 2
+    retrained = []
+    monkeypatch.setattr(ltdt_jax.train, "train", lambda *a, **k: (retrained.append(a[3]), real_train(*a, **k))[1])
+    rq1.run(argv)
+    assert len(retrained) == 1 and "pool_hf" in str(retrained[0])
+    assert_outputs(tmp_path)
+
+
+def test_rq2_lines_over_shots(tmp_path):
+    out = rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "3", "5", "--settings", "none", "pool_hf", *FAST])
+    assert_outputs(tmp_path)
+    assert sorted((r["setting"], r["shots"]) for r in out["rows"]) == [("none", 3), ("none", 5), ("pool_hf", 3), ("pool_hf", 5)]
+
+
+def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
+    run_dir, _ = toy_run
+    before = set((run_dir / "agents").iterdir())
+    out = frequency.run(["--env", "toy", "--run-dir", str(run_dir), "--probabilities", "0", "1", *FAST])
+    assert [r["p"] for r in out["rows"]] == [0.0, 1.0]
+    out = corrupted.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
+    assert [r["teacher"] for r in out["rows"]] == ["empty", "empty", "disturbed"]
+    out = aligned.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
+    assert len(out["rows"]) == 10
+    out = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), "--min-episodes", "1", *FAST])
+    assert out["rows"] and all(0 <= r["difficulty"] <= 1 for r in out["rows"])
+    assert set((run_dir / "agents").iterdir()) == before  # nothing was trained again
+    assert_outputs(run_dir)
+
+
+def test_messenger_rq1_smoke(tmp_path):
+    rq1.run(["--env", "messenger", "--run-dir", str(tmp_path), "--settings", "none", "pool_hf", *FAST])
+    assert_outputs(tmp_path)
+    meta = json.loads(next((tmp_path / "data").glob("*/pool_hf/meta.json")).read_text())
+    assert meta["env"] == "messenger" and meta["pool_split"] == "train"
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--env", "atari"], "unknown environment 'atari'"),
+    (["--env", "toy", "--preset", "huge"], "unknown preset 'huge'; choose one of: smoke, paper"),
+    (["--env", "toy", "--settings", "pool_xyz"], "unknown language setting"),
+    (["--env", "toy", "--eval-episodes", "0"], "--eval-episodes must be at least 1"),
+])
+def test_bad_input_is_refused_before_any_work(tmp_path, capsys, argv, message):
+    with pytest.raises(SystemExit) as exit_info:
+        rq1.main([*argv, "--run-dir", str(tmp_path / "never")])
+    assert exit_info.value.code == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "never").exists()
+
+
+def test_rq2_refuses_bad_shots(tmp_path, capsys):
+    with pytest.raises(SystemExit):
+        rq2.main(["--env", "toy", "--shots", "0", "--run-dir", str(tmp_path / "x")])
+    assert "--shots must be positive" in capsys.readouterr().err
