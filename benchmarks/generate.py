@@ -1,0 +1,48 @@
+"""Data-generation throughput: trajectories/s of ``ltdt_jax.generate.collect`` with 1 and 2
+worker processes, and the cost of realising and embedding the language settings.
+
+    python benchmarks/generate.py --env messenger --trajectories 400
+"""
+from __future__ import annotations
+
+import argparse
+import os
+import tempfile
+import time
+
+os.environ.setdefault("HF_HUB_OFFLINE", "1")
+
+from ltdt_jax.generate import build_dataset, collect  # noqa: E402
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", default="messenger")
+    p.add_argument("--task-set", default="rq1")
+    p.add_argument("--trajectories", type=int, default=200)
+    p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    p.add_argument("--settings", nargs="+", default=["template_hf", "pool_hf"])
+    args = p.parse_args(argv)
+    print(f"# {args.env}/{args.task_set}, {args.trajectories} trajectories, load {os.getloadavg()[0]:.1f}")
+    trajectories = None
+    for workers in args.workers:
+        start = time.perf_counter()
+        trajectories = collect(args.env, args.task_set, range(args.trajectories), workers=workers, progress=False)
+        elapsed = time.perf_counter() - start
+        steps = sum(t.length for t in trajectories)
+        print(f"collect, {workers} worker(s): {len(trajectories) / elapsed:8.1f} trajectories/s "
+              f"{steps / elapsed:9.1f} steps/s ({elapsed:.1f} s, worker start-up included)")
+    from ltdt_jax.embedding import SentenceEncoder
+
+    with tempfile.TemporaryDirectory() as cache:
+        encoder = SentenceEncoder(cache_path=os.path.join(cache, "e.sqlite"))
+        for setting in args.settings:
+            for label in ("cold cache", "warm cache"):
+                start = time.perf_counter()
+                ds = build_dataset(trajectories, args.env, setting, encoder)
+                print(f"build {setting:12s} ({label}): {time.perf_counter() - start:6.2f} s, "
+                      f"{len(ds.sentences)} distinct sentences")
+
+
+if __name__ == "__main__":
+    main()
