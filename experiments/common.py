@@ -454,6 +454,34 @@ def bar_figure(rows: list[dict], label_key, metric: str, title: str):
     return draw
 
 
+def line_figure(rows: list[dict], x_key: str, series_key: str | None, metric: str, title: str, xlabel: str):
+    """Lines with 95% error bars: ``metric`` against ``x_key``, one line per ``series_key`` value."""
+
+    def draw(path: Path) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg")
+        import matplotlib.pyplot as plt
+
+        fig, ax = plt.subplots(figsize=(5, 3.6))
+        series = dict.fromkeys(r[series_key] for r in rows) if series_key else [None]
+        for name in series:
+            mine = sorted((r for r in rows if series_key is None or r[series_key] == name), key=lambda r: r[x_key])
+            err = [r[f"{metric}_ci95"] if np.isfinite(r[f"{metric}_ci95"]) else 0 for r in mine]
+            ax.errorbar([r[x_key] for r in mine], [r[f"{metric}_mean"] for r in mine], yerr=err, marker="o",
+                        capsize=3, label=None if name is None else LABELS.get(name, str(name)))
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(metric.replace("_", " "))
+        ax.set_title(title)
+        if series_key:
+            ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(path, format="png", dpi=120)
+        plt.close(fig)
+
+    return draw
+
+
 def main_guard(run: Callable[[Sequence[str] | None], Any], argv=None):
     """Run a command; turn a UsageError into a one-line message and exit code 2."""
     try:

@@ -5,10 +5,8 @@ given with probability p at each step (silence otherwise), for p in 0, 0.2, ...,
 """
 from __future__ import annotations
 
-from pathlib import Path
-
-from experiments.common import (Context, UsageError, base_parser, check_common, episode_rows, main_guard,
-                                summary_row, write_results)
+from experiments.common import (Context, UsageError, base_parser, check_common, episode_rows, line_figure,
+                                main_guard, summary_row, write_results)
 
 
 def parse(argv=None):
@@ -36,32 +34,10 @@ def run(argv=None) -> dict:
         episodes += episode_rows(label, evaluation)
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes}
-    write_results(ctx.run_dir, "frequency", rows, episodes, meta, curve(rows, f"{args.env}: feedback frequency"))
+    write_results(ctx.run_dir, "frequency", rows, episodes, meta, line_figure(
+        rows, "p", None, "return", f"{args.env}: feedback frequency", "probability of feedback at each step"))
     print((ctx.run_dir / "summary.md").read_text())
     return {"run_dir": ctx.run_dir, "rows": rows}
-
-
-def curve(rows, title, metric="return"):
-    def draw(path: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-        import numpy as np
-
-        fig, ax = plt.subplots(figsize=(5, 3.6))
-        x = [r["p"] for r in rows]
-        y = [r[f"{metric}_mean"] for r in rows]
-        err = [r[f"{metric}_ci95"] if np.isfinite(r[f"{metric}_ci95"]) else 0 for r in rows]
-        ax.errorbar(x, y, yerr=err, marker="o", capsize=3)
-        ax.set_xlabel("probability of feedback at each step")
-        ax.set_ylabel(metric.replace("_", " "))
-        ax.set_title(title)
-        fig.tight_layout()
-        fig.savefig(path, format="png", dpi=120)
-        plt.close(fig)
-
-    return draw
 
 
 def main(argv=None):

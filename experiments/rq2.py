@@ -8,12 +8,8 @@ evaluates them on the unseen task with the online teacher.
 """
 from __future__ import annotations
 
-from pathlib import Path
-
-import numpy as np
-
-from experiments.common import (ADAPT_SEED_OFFSET, LABELS, RQ2_SETTINGS, Context, UsageError, add_teacher_args,
-                                base_parser, check_common, episode_rows, main_guard, summary_row, write_results)
+from experiments.common import (ADAPT_SEED_OFFSET, RQ2_SETTINGS, Context, UsageError, add_teacher_args, base_parser,
+                                check_common, episode_rows, line_figure, main_guard, summary_row, write_results)
 
 
 def parse(argv=None):
@@ -61,34 +57,11 @@ def run(argv=None) -> dict:
     meta = {"env": args.env, "preset": args.preset, "pretrain_trajectories": num, "shots": args.shots,
             "seeds": list(ctx.seeds), "eval_episodes": ctx.eval_episodes, "teacher": args.teacher,
             "adapt_setting": args.adapt_setting}
-    write_results(ctx.run_dir, "rq2", rows, episodes, meta, shots_figure(rows, f"RQ2 {args.env}: unseen task"))
+    figure = line_figure(rows, "shots", "setting", "return", f"RQ2 {args.env}: unseen task",
+                         "adaptation trajectories (shots)")
+    write_results(ctx.run_dir, "rq2", rows, episodes, meta, figure)
     print((ctx.run_dir / "summary.md").read_text())
     return {"run_dir": ctx.run_dir, "rows": rows}
-
-
-def shots_figure(rows, title, metric="return"):
-    def draw(path: Path) -> None:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        fig, ax = plt.subplots(figsize=(5, 3.6))
-        for setting in dict.fromkeys(r["setting"] for r in rows):
-            mine = sorted((r for r in rows if r["setting"] == setting), key=lambda r: r["shots"])
-            x = [r["shots"] for r in mine]
-            y = np.array([r[f"{metric}_mean"] for r in mine])
-            err = np.array([r[f"{metric}_ci95"] if np.isfinite(r[f"{metric}_ci95"]) else 0 for r in mine])
-            ax.errorbar(x, y, yerr=err, marker="o", capsize=3, label=LABELS.get(setting, setting))
-        ax.set_xlabel("adaptation trajectories (shots)")
-        ax.set_ylabel(metric.replace("_", " "))
-        ax.set_title(title)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(path, format="png", dpi=120)
-        plt.close(fig)
-
-    return draw
 
 
 def main(argv=None):

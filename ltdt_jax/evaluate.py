@@ -23,6 +23,7 @@ import numpy as np
 from envs.registry import get_spec
 from ltdt_jax import model as ltdt_model
 from ltdt_jax.config import ModelConfig
+from ltdt_jax.train import unroll_seeds
 
 # Two-sided 95% Student-t quantiles for small numbers of runs (df = n - 1); 1.96 beyond.
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262,
@@ -54,6 +55,14 @@ def _policy_fn(model_cfg: ModelConfig):
         out = ltdt_model.apply(params, model_cfg, context, stats, train=False)
         return [l[:, -1] for l in out["logits"]] if model_cfg.action_heads else out["action"][:, -1]
 
+    if unroll_seeds(model_cfg):  # see train.unroll_seeds: vmapped convolutions are slow on CPU
+        def over_agents(params, context, stats):
+            num = jax.tree_util.tree_leaves(params)[0].shape[0]
+            outs = [last_step(jax.tree_util.tree_map(lambda x: x[i], params),
+                              jax.tree_util.tree_map(lambda x: x[i], context), stats) for i in range(num)]
+            return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *outs)
+
+        return jax.jit(over_agents)
     return jax.jit(jax.vmap(last_step, in_axes=(0, 0, None)))
 
 
@@ -218,7 +227,9 @@ def evaluate(
     per_agent = []
     for s in range(S):
         rows = episodes[s * E:(s + 1) * E]
-        per_agent.append({"agent": s, **{m: float(np.mean([r[m] for r in rows])) for m in METRICS}})
+        # An episode whose expert length is unknown has no path-weighted return; it is left out.
+        per_agent.append({"agent": s, **{m: float(np.nanmean([r[m] for r in rows])) if any(
+            np.isfinite(r[m]) for r in rows) else float("nan") for m in METRICS}})
     overall = {m: summarise([a[m] for a in per_agent]) for m in METRICS}
     teacher_stats = dict(getattr(teacher, "stats", {}) or {})
     return EvalReport(episodes, per_agent, overall, teacher_stats)

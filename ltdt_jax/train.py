@@ -181,11 +181,27 @@ def train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: in
 
         return jax.lax.scan(body, state, None, length=num_steps)
 
-    if vmapped:
-        chunk_fn = jax.vmap(chunk, in_axes=(0, None, None, 0))
-    else:
+    if not vmapped:
         chunk_fn = chunk
+    elif unroll_seeds(model_cfg):
+        chunk_fn = functools.partial(over_seeds_unrolled, chunk)
+    else:
+        chunk_fn = jax.vmap(chunk, in_axes=(0, None, None, 0))
     return jax.jit(chunk_fn, donate_argnums=(0,))
+
+
+def unroll_seeds(model_cfg: ModelConfig) -> bool:
+    """Convolutions are run seed by seed: XLA:CPU executes a vmapped convolution (one kernel per
+    seed, a grouped convolution) about 3x slower than the seeds one after another."""
+    return model_cfg.state_encoder in ("cnn", "tiles")
+
+
+def over_seeds_unrolled(fn, stacked, *shared_then_per_seed):
+    """``vmap(fn, in_axes=(0, None, None, 0))`` written as an unrolled loop inside one jit."""
+    *shared, per_seed = shared_then_per_seed
+    num_seeds = per_seed.shape[0]
+    outs = [fn(jax.tree_util.tree_map(lambda x: x[i], stacked), *shared, per_seed[i]) for i in range(num_seeds)]
+    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *outs)
 
 
 class TrainingDiverged(RuntimeError):

@@ -171,3 +171,16 @@ def test_sigkill_mid_run_resumes_from_the_latest_checkpoint(tmp_path):
     _, _, resumed, _, _ = load_agent(ckpt_dir)
     _, _, uninterrupted, _, _ = load_agent(tmp_path / "fresh" / "checkpoints")
     assert_trees_equal(resumed, uninterrupted)
+
+
+def test_cnn_seeds_run_one_after_another_and_equal_single_runs(tmp_path):
+    """CNN models loop over seeds inside the jit (vmapped convolutions are slow on CPU)."""
+    ds = random_dataset(state_shape=(8, 8, 3))
+    model = ModelConfig(state_shape=(8, 8, 3), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1,
+                        context_len=3, max_timestep=16, state_encoder="cnn", cnn_channels=(4, 4), cnn_hidden=8)
+    cfg = TrainConfig(batch_size=4, num_steps=10, steps_per_call=5, checkpoint_every=10, warmup_steps=2)
+    assert T.unroll_seeds(model)
+    both = T.train(model, cfg, ds, tmp_path / "both", seeds=[1, 2], progress=False)
+    single = T.train(model, cfg, ds, tmp_path / "single", seeds=[2], progress=False)
+    assert_trees_equal(jax.tree_util.tree_map(lambda x: x[1], params_of(both)),
+                       jax.tree_util.tree_map(lambda x: x[0], params_of(single)), exact=False)
