@@ -67,8 +67,9 @@ _SMOKE_TRAIN = dict(batch_size=32, learning_rate=1e-3, warmup_steps=50, steps_pe
 SIZES: dict[tuple[str, str], Sizes] = {
     ("smoke", "toy"): Sizes(400, 400, 50, (0, 1), "tiny", 600, 200, _SMOKE_MODEL, _SMOKE_TRAIN),
     ("smoke", "messenger"): Sizes(200, 200, 20, (0, 1), "tiny", 300, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
+    # The smoke preset reads HomeGrid's symbolic tile-id view (fast); paper renders the images.
     ("smoke", "homegrid"): Sizes(60, 60, 20, (0, 1), "tiny", 300, 100,
-                                 dict(_SMOKE_MODEL, cnn_channels=(8, 16, 16, 16), cnn_hidden=64), _SMOKE_TRAIN),
+                                 dict(_SMOKE_MODEL, state_encoder="linear"), _SMOKE_TRAIN),
     ("smoke", "metaworld"): Sizes(30, 30, 10, (0, 1), "tiny", 300, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
     ("smoke", "alfworld"): Sizes(12, 12, 6, (0, 1), "tiny", 200, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
     ("paper", "toy"): Sizes(2_000, 2_000, 100, (0, 1, 2, 3, 4), "tiny", 3_000, 1_000, dict(embed_dim=64)),
@@ -316,7 +317,8 @@ class Context:
         if init_from is not None:
             _, _, init_params, _, _ = load_agent(init_from / "checkpoints")
         self.log(f"training {name} ({len(self.seeds)} seeds, {train_cfg.num_steps} steps) in {agent_dir}")
-        train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=self.atlas(),
+        atlas = self.atlas() if model_cfg.state_encoder == "tiles" else None
+        train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
               init_params=init_params, extra_meta={"agent": name}, progress=self.progress)
         write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
         return agent_dir

@@ -11,8 +11,9 @@ A dataset directory holds one ``.npy`` file per array and ``meta.json``:
     lang_ids      [N, T]       int32 rows of ``lang_table`` (the feedback at each step)
     lang_table    [U, D]       float32 embeddings: each distinct sentence is embedded once
     obs_text_ids  [N, T]       int32 rows of ``lang_table`` (optional: text observations)
-    state_mean, state_std      float32 normalisation statistics of the states (of the rendered
-                               images, for tile-id views)
+    state_mean, state_std      float32 normalisation statistics of the states
+    image_mean, image_std      float32 per-pixel statistics of the images rendered from tile-id
+                               views (optional: HomeGrid)
 
 ``meta.json`` holds the sentence and task texts, the environment, language setting, embedding
 model, generator configuration and seeds, expert lengths where known, the schema version, and the
@@ -35,7 +36,7 @@ import numpy as np
 SCHEMA_VERSION = 1
 REQUIRED = ("states", "actions", "rewards", "valid", "task_ids", "task_table", "lang_ids",
             "lang_table", "state_mean", "state_std")
-OPTIONAL = ("obs_text_ids",)
+OPTIONAL = ("obs_text_ids", "image_mean", "image_std")
 
 
 class DatasetError(ValueError):
@@ -58,6 +59,8 @@ class Dataset:
     tasks: list[str]
     meta: dict[str, Any]
     obs_text_ids: np.ndarray | None = None
+    image_mean: np.ndarray | None = None
+    image_std: np.ndarray | None = None
 
     @property
     def num_trajectories(self) -> int:
@@ -73,8 +76,7 @@ class Dataset:
 
     def arrays(self) -> dict[str, np.ndarray]:
         out = {name: getattr(self, name) for name in REQUIRED}
-        if self.obs_text_ids is not None:
-            out["obs_text_ids"] = self.obs_text_ids
+        out.update({name: getattr(self, name) for name in OPTIONAL if getattr(self, name) is not None})
         return out
 
     def validate(self, where: str = "dataset") -> None:
@@ -263,8 +265,12 @@ def check_compatible(dataset: Dataset, cfg, where: str = "dataset") -> None:
 
 
 def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None) -> Mapping[str, np.ndarray]:
-    """The ``stats`` the model reads: state mean/std and, for tile views, the sprite atlas."""
-    stats = {"mean": dataset.state_mean, "std": dataset.state_std}
-    if atlas is not None:
-        stats["atlas"] = atlas
-    return stats
+    """The ``stats`` the model reads: state mean/std, or, for tile views rendered through a
+    sprite ``atlas``, the per-pixel image statistics and the atlas itself."""
+    if atlas is None:
+        return {"mean": dataset.state_mean, "std": dataset.state_std}
+    if dataset.image_mean is not None:
+        mean, std = dataset.image_mean, dataset.image_std
+    else:
+        mean, std = tile_image_stats(dataset.states, dataset.valid, atlas)
+    return {"mean": mean, "std": std, "atlas": atlas}

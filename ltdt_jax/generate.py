@@ -219,10 +219,10 @@ def build_dataset(
     tasks = list(dict.fromkeys(t.task for t in trajectories))
     task_ids = np.array([tasks.index(t.task) for t in trajectories], np.int32)
     task_table = encoder.encode(tasks)
-    if atlas is not None:
-        mean, std = tile_image_stats(states, valid, atlas)
-    else:
-        mean, std = vector_state_stats(states, valid)
+    mean, std = vector_state_stats(states, valid)
+    image_mean = image_std = None
+    if atlas is not None:  # tile-id views: also the statistics of the images they render to
+        image_mean, image_std = tile_image_stats(states, valid, atlas)
     meta = {
         "env": env_name,
         "language_setting": setting,
@@ -240,7 +240,8 @@ def build_dataset(
     }
     return Dataset(states=states, actions=actions, rewards=rewards, valid=valid, task_ids=task_ids,
                    task_table=task_table, lang_ids=lang_ids, lang_table=lang_table, state_mean=mean,
-                   state_std=std, sentences=sentences, tasks=tasks, meta=meta, obs_text_ids=obs_text_ids)
+                   state_std=std, sentences=sentences, tasks=tasks, meta=meta, obs_text_ids=obs_text_ids,
+                   image_mean=image_mean, image_std=image_std)
 
 
 def write_language_datasets(

@@ -128,3 +128,18 @@ def test_dataset_that_does_not_fit_the_model_is_refused(dataset):
         check_compatible(dataset, ModelConfig(state_shape=(3,), action_heads=(4, 4), lang_dim=8))
     with pytest.raises(DatasetError, match="384"):
         check_compatible(dataset, ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=384))
+
+
+def test_tile_views_keep_image_statistics_beside_the_symbolic_ones(tmp_path):
+    from ltdt_jax.data import stats_dict
+
+    rng = np.random.default_rng(1)
+    ds = random_dataset(state_shape=(3, 3))
+    ds.states = rng.integers(0, 6, ds.states.shape).astype(np.uint8)
+    atlas = rng.integers(0, 255, (6, 4, 4, 3)).astype(np.uint8)
+    ds.image_mean, ds.image_std = tile_image_stats(ds.states, ds.valid, atlas)
+    back = load_dataset(write_dataset(ds, tmp_path / "tiles"))
+    np.testing.assert_array_equal(back.image_mean, ds.image_mean)
+    symbolic, rendered = stats_dict(back), stats_dict(back, atlas)
+    assert symbolic["mean"].shape == (3, 3) and "atlas" not in symbolic
+    assert rendered["mean"].shape == (12, 12, 3) and rendered["atlas"] is atlas
