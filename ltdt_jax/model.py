@@ -29,6 +29,7 @@ from typing import Any, Mapping
 import flax.linen as nn
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ltdt_jax.config import ModelConfig
 
@@ -188,8 +189,8 @@ class LTDT(nn.Module):
         readout = x[:, offset::4][:, :K]  # [B, K, H]
         if cfg.action_heads:
             logits = Dense2D(sum(cfg.action_heads), dtype=dtype, name="head")(readout).astype(jnp.float32)
-            splits = list(jnp.cumsum(jnp.array(cfg.action_heads))[:-1])
-            return {"logits": jnp.split(logits, [int(s) for s in splits], axis=-1)}
+            splits = np.cumsum(cfg.action_heads)[:-1].tolist()  # static: the config's head sizes
+            return {"logits": jnp.split(logits, splits, axis=-1)}
         return {"action": Dense2D(cfg.continuous_action_dim, dtype=dtype, name="head")(readout).astype(jnp.float32)}
 
 

@@ -123,7 +123,7 @@ def test_loss_ignores_padded_steps():
 def test_multi_discrete_heads_and_bce_loss():
     cfg, params = make(heads=(4, 3, 5), loss="bce_onehot")
     batch, stats = random_batch(cfg)
-    out = M.apply(params, cfg, batch, stats)["logits"]
+    out = jax.jit(lambda p, b: M.apply(p, cfg, b, stats)["logits"])(params, batch)  # static splits
     assert [l.shape for l in out] == [(2, 5, 4), (2, 5, 3), (2, 5, 5)]
     assert np.isfinite(float(M.action_loss(cfg, M.apply(params, cfg, batch, stats), batch)))
 
