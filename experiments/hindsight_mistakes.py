@@ -2,12 +2,12 @@
 
 A no-language agent and a template-hindsight agent are trained on the RQ1 data (settings ``none``
 and ``template_h``). For each of R runs per mistake type (navigation, pick/drop, bin), the expert
-drives an evaluation episode to a state where that mistake applies, the mistake is made (the
-opposite move; drop for pick up and back; a wrong one of pedal/grasp/lift), and both agents get
-the same history as context: the expert's steps, then the mistake, then the state after it. The
-template-H agent's language is the template hindsight of each step (at the last step, the comment
-on the mistake); the no-language agent's is "". An agent scores when its next action equals the
-expert's correct action there.
+drives an evaluation episode to a state where that mistake applies (a step drawn uniformly among
+those where it does), the mistake is made (the opposite move; drop for pick up and back; a wrong
+one of pedal/grasp/lift), and both agents get the same history as context: the expert's steps,
+then the mistake, then the state after it. The template-H agent's language is the template
+hindsight of each step (at the last step, the comment on the mistake); the no-language agent's
+is "". An agent scores when its next action equals the expert's correct action there.
 
     python -m experiments.hindsight_mistakes --preset smoke
 
@@ -18,6 +18,7 @@ seeds and the binomial standard error of the pooled proportion.
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 from pathlib import Path
 from typing import Sequence
@@ -138,11 +139,12 @@ def _replay(spec, probe, n: int, env_kwargs) -> Probe:
 
 
 def probe_contexts(probes: Sequence[Probe], spec, encoder, teacher, context_len: int, target_return: float,
-                   return_scale: float, combine: str, history: str) -> dict[str, np.ndarray]:
+                   return_scale: float, combine: str, history: str) -> tuple[dict[str, np.ndarray], list[str]]:
     """The policy's input at each probe's scoring step, [E, K, ...], built as the evaluator
-    builds it (``ContextBuffer``), with the teacher speaking after every step."""
+    builds it (``ContextBuffer``), with the teacher speaking after every step; and the words of
+    each probe's scoring step (the comment on the mistake)."""
     silence = ("", "")
-    per_probe = []
+    per_probe, last_words = [], []
     for probe in probes:
         buffer = ContextBuffer.for_spec(spec, 1, context_len, probe.states[0], encoder.dim)
         teacher.reset(1, probe.seed)
@@ -157,9 +159,10 @@ def probe_contexts(probes: Sequence[Probe], spec, encoder, teacher, context_len:
             if t < last_step:
                 buffer.record_actions(np.asarray([[probe.actions[t]]]))
                 rtg -= probe.rewards[t] / return_scale
+        last_words.append(" ".join(p for p in parts if p))
         context = buffer.context(encoder.encode([probe.infos[0]["task"]]))
         per_probe.append({k: v[0] for k, v in context.items()})  # drop the agent axis: [1, ...]
-    return {k: np.concatenate([c[k] for c in per_probe]) for k in per_probe[0]}
+    return {k: np.concatenate([c[k] for c in per_probe]) for k in per_probe[0]}, last_words
 
 
 def next_actions(policy, contexts: dict[str, np.ndarray], chunk: int = POLICY_CHUNK) -> np.ndarray:
@@ -188,26 +191,17 @@ def score_agent(ctx: Context, agent_dir: Path, setting: str, probes: Sequence[Pr
                   "encoder": ctx.args.encoder, "combine": ctx.args.combine})
     out = ctx.run_dir / "eval" / f"{agent_dir.name}--mistakes-{key}.json"
     if out.is_file():
-        import json
-
         return json.loads(out.read_text())
     model_cfg, train_cfg, params, stats, _ = load_agent(agent_dir / "checkpoints")
     teacher = ctx.teacher("aligned", setting=setting)  # the agent's own training language, test wording
-    contexts = probe_contexts(probes, ctx.spec, ctx.encoder, teacher, model_cfg.context_len,
-                              train_cfg.target_return, train_cfg.return_scale, ctx.args.combine, ctx.args.history)
+    contexts, last_words = probe_contexts(probes, ctx.spec, ctx.encoder, teacher, model_cfg.context_len,
+                                          train_cfg.target_return, train_cfg.return_scale, ctx.args.combine,
+                                          ctx.args.history)
     actions = next_actions(ModelPolicy(model_cfg, params, stats), contexts)
-    last_lang = [teacher_text(teacher, p) for p in probes]
     result = {"agent": agent_dir.name, "setting": setting, "actions": actions.tolist(),
-              "language_after_mistake": last_lang}
+              "language_after_mistake": last_words}
     write_json(out, result)
     return result
-
-
-def teacher_text(teacher, probe: Probe) -> str:
-    """What the teacher said at a probe's scoring step (the comment on the mistake)."""
-    teacher.reset(1, probe.seed)
-    (parts,) = teacher([probe.infos[-1]], [np.asarray([probe.mistake_action])], np.ones(1, bool))
-    return " ".join(p for p in parts if p)
 
 
 def summarise_correct(correct: np.ndarray) -> dict:

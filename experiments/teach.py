@@ -114,21 +114,20 @@ def env_action(spec, action_row: np.ndarray):
 
 
 def parse(argv=None):
-    p = argparse.ArgumentParser(description=__doc__.splitlines()[0],
-                                formatter_class=argparse.ArgumentDefaultsHelpFormatter)
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", required=True, help=f"environment, one of: {', '.join(KNOWN_ENVS)}")
     p.add_argument("--checkpoint", type=Path, required=True,
                    help="a trained agent: its directory (runs/<command>/agents/<name>) or its checkpoints/ folder")
     p.add_argument("--seed", type=int, default=EVAL_SEED_OFFSET,
-                   help="episode seed (training data uses seeds from 0; the default is the first evaluation seed)")
-    p.add_argument("--agent", type=int, default=0, help="which of the checkpoint's seed-stacked agents (0-based)")
+                   help="episode seed (default %(default)s, the first evaluation seed; training data uses seeds from 0)")
+    p.add_argument("--agent", type=int, default=0, help="which of the checkpoint's seed-stacked agents, 0-based (default %(default)s)")
     p.add_argument("--task-set", default=None, help="task set to draw the episode from (default: the agent's training set)")
     p.add_argument("--encoder", default="all-MiniLM-L6-v2",
-                   help="sentence encoder; must be the one the agent was trained with")
+                   help="sentence encoder, the one the agent was trained with (default %(default)s)")
     p.add_argument("--combine", default=None, choices=("join", "mean"),
                    help="how (hindsight, foresight) pairs are embedded (default: the agent's training data's)")
     p.add_argument("--max-steps", type=int, default=None, help="episode cap (default: the environment's)")
-    p.add_argument("--top", type=int, default=3, help="show the agent's top actions with their probabilities (0: off)")
+    p.add_argument("--top", type=int, default=3, help="show the agent's N most likely actions with their probabilities (default %(default)s; 0: off)")
     args = p.parse_args(argv)
     if args.env not in KNOWN_ENVS:
         raise UsageError(f"unknown environment {args.env!r}; choose one of: {', '.join(KNOWN_ENVS)}")
@@ -207,6 +206,10 @@ def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) ->
     max_steps = args.max_steps or spec.max_episode_steps
     say = lambda text="": print(text, file=out, flush=True)  # noqa: E731
 
+    if stdin is sys.stdin and stdin.isatty():
+        say("Loading the sentence encoder ...")
+        _load_encoder_quietly(encoder)  # now, so that the first sentence typed gets an answer at once
+
     obs, info = env.reset(seed=args.seed)
     expert_length = info.get("expert_length")
     buffer = ContextBuffer.for_spec(spec, 1, model_cfg.context_len, obs, encoder.dim)
@@ -223,8 +226,10 @@ def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) ->
     steps, episode_return, success, last_action, reward, quit_early = [], 0.0, False, None, 0.0, False
     for t in range(max_steps):
         say(f"\n--- step {t} " + "-" * 40)
-        say(_render(env, obs, info))
-        say(f"Task: {info['task']}")
+        picture = _render(env, obs, info)
+        say(picture)
+        if info["task"] not in picture:  # HomeGrid's text map already states it
+            say(f"Task: {info['task']}")
         if last_action is not None:
             say(f"The agent did: {_action_text(env, last_action)} (reward {reward:g}, return so far {episode_return:g})")
         text = _ask(stdin, out, "guidance> " if t == 0 else "feedback> ", env, info, pool)
@@ -262,6 +267,16 @@ def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) ->
             "seed": args.seed, "agent": args.agent, "combine": combine, "task_set": task_set}
 
 
+def _load_encoder_quietly(encoder) -> None:
+    try:
+        from transformers.utils import logging as transformers_logging
+
+        transformers_logging.disable_progress_bar()  # its weight-loading bar would cut into the session
+    except ImportError:
+        pass
+    _ = encoder.model
+
+
 def _commands_text() -> str:
     return "Commands: " + "; ".join(f"{k} {v}" for k, v in COMMANDS.items()) + "."
 
@@ -273,7 +288,8 @@ def _ask(stdin: TextIO, out: TextIO, prompt: str, env, info: Mapping, pool) -> s
         if interactive:
             try:
                 line = input(prompt)
-            except EOFError:
+            except (EOFError, KeyboardInterrupt):  # Ctrl-D / Ctrl-C end the episode, not the program
+                print(file=out, flush=True)
                 return None
         else:
             print(prompt, end="", file=out, flush=True)
@@ -307,8 +323,8 @@ def _expert_hint(env, info: Mapping, pool) -> str:
     if foresight is not None:
         try:
             hint += f' (Its template foresight: "{pool.template_text(foresight)}")'
-        except (KeyError, ValueError):
-            pass  # a foresight key the pool lacks is the environment's bug, not the person's
+        except (KeyError, ValueError) as err:  # the environment's bug: show it, keep the session going
+            hint += f" (its foresight {foresight.key!r} has no usable template: {err})"
     return hint
 
 
