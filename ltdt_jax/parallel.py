@@ -35,10 +35,8 @@ from typing import Any, Mapping, Sequence
 import jax
 import jax.numpy as jnp
 import numpy as np
-import optax
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ltdt_jax import model as ltdt_model
 from ltdt_jax import train as T
 from ltdt_jax.config import ModelConfig, TrainConfig
 
@@ -96,31 +94,6 @@ def make_mesh(mode: str, num_seeds: int, batch_size: int, devices: Sequence[Any]
     return Mesh(np.asarray(devices[: s * d], dtype=object).reshape(s, d), (SEEDS, DATA))
 
 
-def train_step(model_cfg: ModelConfig, train_cfg: TrainConfig, state: dict, data: T.DeviceData,
-               stats: Mapping[str, jax.Array], seed: jax.Array, batch_sharding: NamedSharding):
-    """``ltdt_jax.train.train_step`` with the sampled batch constrained to ``batch_sharding``.
-
-    The keys, the window sampler, the loss and the optimiser are the train module's own; the
-    only addition is the sharding constraint (a hook ``train_step`` could take instead).
-    """
-    root = jax.random.key(seed)
-    step = state["step"]
-    batch_key = jax.random.fold_in(jax.random.fold_in(root, T.BATCH_STREAM), step)
-    dropout_key = jax.random.fold_in(jax.random.fold_in(root, T.DROPOUT_STREAM), step)
-    batch = T.sample_windows(data, batch_key, train_cfg.batch_size, model_cfg.context_len, model_cfg.obs_text)
-    batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
-
-    def loss_fn(params):
-        outputs = ltdt_model.apply(params, model_cfg, batch, stats, train=True, dropout_key=dropout_key)
-        return ltdt_model.action_loss(model_cfg, outputs, batch)
-
-    loss, grads = jax.value_and_grad(loss_fn)(state["params"])
-    updates, opt_state = T.make_optimizer(train_cfg).update(grads, state["opt_state"], state["params"])
-    params = optax.apply_updates(state["params"], updates)
-    metrics = {"loss": loss, "grad_norm": optax.global_norm(grads), "lr": T.learning_rate_schedule(train_cfg)(step)}
-    return {"step": step + 1, "params": params, "opt_state": opt_state}, metrics
-
-
 @functools.lru_cache(maxsize=None)
 def train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: int, mesh: Mesh | None = None):
     """jit(vmap over seeds(scan of ``num_steps`` train steps)) laid out on ``mesh``.
@@ -135,7 +108,7 @@ def train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: in
 
     def chunk(state, data, stats, seed):
         def body(carry, _):
-            return train_step(model_cfg, train_cfg, carry, data, stats, seed, batch_sharding)
+            return T.train_step(model_cfg, train_cfg, carry, data, stats, seed, batch_sharding)
 
         return jax.lax.scan(body, state, None, length=num_steps)
 

@@ -147,13 +147,19 @@ def abstract_train_state(model_cfg: ModelConfig, train_cfg: TrainConfig, num_see
 
 
 def train_step(model_cfg: ModelConfig, train_cfg: TrainConfig, state: dict, data: DeviceData,
-               stats: Mapping[str, jax.Array], seed: jax.Array):
-    """One optimiser step for one seed: (state, metrics)."""
+               stats: Mapping[str, jax.Array], seed: jax.Array, batch_sharding=None):
+    """One optimiser step for one seed: (state, metrics).
+
+    ``batch_sharding`` (a ``jax.sharding.Sharding``) lays the sampled windows out over devices
+    for data-parallel training (``ltdt_jax.parallel``); the computation is otherwise the same.
+    """
     root = jax.random.key(seed)
     step = state["step"]
     batch_key = jax.random.fold_in(jax.random.fold_in(root, BATCH_STREAM), step)
     dropout_key = jax.random.fold_in(jax.random.fold_in(root, DROPOUT_STREAM), step)
     batch = sample_windows(data, batch_key, train_cfg.batch_size, model_cfg.context_len, model_cfg.obs_text)
+    if batch_sharding is not None:
+        batch = jax.lax.with_sharding_constraint(batch, batch_sharding)
 
     def loss_fn(params):
         outputs = ltdt_model.apply(params, model_cfg, batch, stats, train=True, dropout_key=dropout_key)
