@@ -65,10 +65,11 @@ SECTIONS = ("train", "loop", "sample", "infer", "eval", "e2e", "seeds", "memory"
 # -- measurement plumbing ----------------------------------------------------------------------
 
 
-def alternate(measures: dict, reps: int) -> dict[str, list[float]]:
-    """Seconds of each measure per repetition, the measures taking turns; one untimed warm-up."""
-    for fn in measures.values():
-        fn()
+def alternate(measures: dict, reps: int, warmups: dict | None = None) -> dict[str, list[float]]:
+    """Seconds of each measure per repetition, the measures taking turns, after one untimed
+    warm-up of each (``warmups`` gives a cheaper one: compile and caches, not the full work)."""
+    for name, fn in measures.items():
+        (warmups or {}).get(name, fn)()
     seconds = {name: [] for name in measures}
     for _ in range(reps):
         for name, fn in measures.items():
@@ -441,15 +442,16 @@ def section_eval(s: Setup, table: Table):
     compile_s = time.perf_counter() - started  # the first step: compile and one call
     zeros = np.zeros(LANG_DIM, np.float32)
 
-    def jax_run():
-        batched_rollout(policy, [SyntheticEnv(s.preset) for _ in range(E)], L, cfg.context_len, LANG_DIM, cfg.obs_text)
+    def jax_run(steps=L):
+        batched_rollout(policy, [SyntheticEnv(s.preset) for _ in range(E)], steps, cfg.context_len, LANG_DIM, cfg.obs_text)
 
-    def torch_run():
-        s.R.evaluate_reference(lambda: SyntheticEnv(s.preset), range(E), s.torch_model, s.torch_stats,
+    def torch_run(episodes=E):
+        s.R.evaluate_reference(lambda: SyntheticEnv(s.preset), range(episodes), s.torch_model, s.torch_stats,
                                encode=lambda text: zeros, target_return=1.5, return_scale=1.0, max_steps=L,
                                observation_text=cfg.obs_text, device=s.torch_device)
 
-    secs = alternate({"jax": timed(jax_run), "torch": timed(torch_run)}, s.args.eval_reps)
+    secs = alternate({"jax": timed(jax_run), "torch": timed(torch_run)}, s.args.eval_reps,
+                     warmups={"jax": lambda: jax_run(2), "torch": lambda: torch_run(1)})
     table.add(s.preset, f"eval, model side ({E} ep x {L} steps)", E * L / median(secs["jax"]), E * L / median(secs["torch"]),
               "env-steps/s", f"free env; jax compile {compile_s:.1f} s")
 
@@ -478,14 +480,14 @@ def section_e2e(s: Setup, table: Table):
     policy = ModelPolicy(cfg, stacked(s.params), stats_np)
     counts = {}
 
-    def jax_run():
+    def jax_run(E=E):
         report = evaluate(s.preset, policy, list(range(E)), encoder,
                           teacher=make_teacher("aligned", spec, setting="pool_hf"), env_kwargs=env_kwargs,
                           target_return=spec.target_return, return_scale=spec.return_scale,
                           context_len=cfg.context_len, max_steps=L, progress=False)
         counts["jax"] = sum(e["length"] for e in report.episodes)
 
-    def torch_run():
+    def torch_run(E=E):
         out = s.R.evaluate_reference(lambda: spec.make_env(**env_kwargs), range(E), s.torch_model, torch_stats,
                                      encode=lambda text: sbert.encode([text], show_progress_bar=False)[0],
                                      target_return=spec.target_return, return_scale=spec.return_scale, max_steps=L,
@@ -493,12 +495,18 @@ def section_e2e(s: Setup, table: Table):
                                      observation_text=spec.observation_text, device=s.torch_device)
         counts["torch"], counts["torch_encode_s"], counts["torch_model_s"] = out["env_steps"], out["encode_seconds"], out["model_seconds"]
 
-    secs = alternate({"jax": timed(jax_run), "torch": timed(torch_run)}, s.args.eval_reps)
+    # Warm-up: the policy's compile, the model load, and the cache filled with the episodes'
+    # sentences as earlier runs would have left it (the reference has no cache to fill).
+    cold = timed(jax_run)()  # an empty cache: every distinct sentence goes through the encoder once
+    secs = alternate({"jax": timed(jax_run), "torch": timed(torch_run)}, s.args.eval_reps,
+                     warmups={"jax": lambda: None, "torch": lambda: torch_run(1)})
     jax_rate, torch_rate = counts["jax"] / median(secs["jax"]), counts["torch"] / median(secs["torch"])
     share = counts["torch_encode_s"] / max(secs["torch"][-1], 1e-9)
     table.add(s.preset, f"eval, end to end ({E} ep x <={L} steps)", jax_rate, torch_rate, "env-steps/s",
               f"real env, pool H+F teacher; reference re-encodes with SBERT each step ({100 * share:.0f}% of its time); "
-              f"env steps {counts['jax']} vs {counts['torch']}")
+              f"env steps {counts['jax']} vs {counts['torch']}; jax with a cold cache "
+              f"{counts['jax'] / cold:.0f} env-steps/s ({encoder.model_sentences} sentences encoded)",
+              cold_cache_rate=counts["jax"] / cold)
 
 
 def section_seeds(s: Setup, table: Table):
