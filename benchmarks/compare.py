@@ -295,7 +295,7 @@ def section_breakdown(s: Setup, table: Table):
 def section_loop(s: Setup, table: Table):
     n = s.args.steps
     seed = jnp.asarray(0, jnp.int32)
-    jit_chunk = T.train_chunk_fn(s.model_cfg, s.train_cfg, n, vmapped=False)
+    jit_chunk = T.train_chunk_fn(s.model_cfg, s.train_cfg, n, over_seeds="single")
     compiled, compile_s = compile_timed(jit_chunk, s.fresh_jax_state(), s.data, s.stats, seed)
     holder = {"state": s.fresh_jax_state()}
 
@@ -510,28 +510,40 @@ def section_e2e(s: Setup, table: Table):
 
 
 def section_seeds(s: Setup, table: Table):
+    """S seeds in one jit, both ways (vmap; lax.map, which ``train`` uses on CPU), against S
+    separate runs of the single-seed chunk, one after another."""
     n, S = s.args.seed_steps, s.args.num_seeds
     train_cfg = s.train_cfg
     seeds = jnp.arange(S, dtype=jnp.int32)
     init = jax.jit(jax.vmap(lambda k: T.init_train_state(jax.random.key(k), s.model_cfg, train_cfg)))
-    vmapped, c1 = compile_timed(T.train_chunk_fn(s.model_cfg, train_cfg, n), init(seeds), s.data, s.stats, seeds)
+    fns, compile_s = {}, {}
+    for mode in ("vmap", "sequence"):
+        fns[mode], compile_s[mode] = compile_timed(T.train_chunk_fn(s.model_cfg, train_cfg, n, mode), init(seeds),
+                                                   s.data, s.stats, seeds)
     single_state = T.init_train_state(jax.random.key(0), s.model_cfg, train_cfg)
-    single, c2 = compile_timed(T.train_chunk_fn(s.model_cfg, train_cfg, n, vmapped=False), single_state, s.data,
-                               s.stats, seeds[0])
-    holder = {"v": init(seeds), "s": [T.init_train_state(jax.random.key(int(k)), s.model_cfg, train_cfg) for k in range(S)]}
+    single, compile_s["single"] = compile_timed(T.train_chunk_fn(s.model_cfg, train_cfg, n, "single"), single_state,
+                                                s.data, s.stats, seeds[0])
+    holder = {"vmap": init(seeds), "sequence": init(seeds),
+              "single": [T.init_train_state(jax.random.key(int(k)), s.model_cfg, train_cfg) for k in range(S)]}
 
-    def vmapped_run():
-        holder["v"], _ = block(vmapped(holder["v"], s.data, s.stats, seeds))
+    def stacked_run(mode):
+        def run():
+            holder[mode], _ = block(fns[mode](holder[mode], s.data, s.stats, seeds))
+        return run
 
     def sequential_run():
         for i in range(S):
-            holder["s"][i], _ = block(single(holder["s"][i], s.data, s.stats, seeds[i]))
+            holder["single"][i], _ = block(single(holder["single"][i], s.data, s.stats, seeds[i]))
 
-    secs = alternate({"v": timed(vmapped_run), "s": timed(sequential_run)}, s.args.reps)
-    v_rate, s_rate = S * n / median(secs["v"]), S * n / median(secs["s"])
-    row = table.add(s.preset, f"{S} seeds: one jit (vmap) vs {S} sequential", v_rate, s_rate, "seed-steps/s",
-                    f"both ltdt_jax; compile {c1:.1f} s vs {c2:.1f} s")
-    row["columns"] = ("vmapped", "sequential")
+    secs = alternate({"vmap": timed(stacked_run("vmap")), "sequence": timed(stacked_run("sequence")),
+                      "single": timed(sequential_run)}, s.args.reps)
+    rate = {k: S * n / median(v) for k, v in secs.items()}
+    auto = "sequence" if T.seeds_in_sequence() else "vmap"
+    for mode, label in (("vmap", "vmap"), ("sequence", "lax.map")):
+        row = table.add(s.preset, f"{S} seeds: one jit ({label}) vs {S} sequential runs", rate[mode], rate["single"],
+                        "seed-steps/s", f"both ltdt_jax; compile {compile_s[mode]:.1f} s vs {compile_s['single']:.1f} s"
+                        + ("; what train() uses here" if mode == auto else ""))
+        row["columns"] = (f"one jit ({label})", "sequential")
 
 
 # -- memory, in child processes ----------------------------------------------------------------
@@ -559,7 +571,7 @@ def memory_child(preset: str, num_trajectories: int, steps: int) -> None:
     stats = device_stats(dataset, atlas)
     state = T.init_train_state(jax.random.key(0), model_cfg, train_cfg)
     seed = jnp.asarray(0, jnp.int32)
-    state, metrics = block(T.train_chunk_fn(model_cfg, train_cfg, steps, vmapped=False)(state, data, stats, seed))
+    state, metrics = block(T.train_chunk_fn(model_cfg, train_cfg, steps, over_seeds="single")(state, data, stats, seed))
     device_bytes = sum(x.nbytes for x in jax.tree_util.tree_leaves(data))
     out = {"dataset_host_bytes": host, "dataset_device_bytes": device_bytes,
            "self_maxrss_bytes": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss * 1024,

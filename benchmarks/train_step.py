@@ -277,7 +277,7 @@ def median(xs):
 
 def compile_chunk(model_cfg, train_cfg, num_steps, state, data, stats, seed):
     """(compiled train chunk, compile seconds) of the project's own ``train_chunk_fn``."""
-    fn = T.train_chunk_fn(model_cfg, train_cfg, num_steps, vmapped=False)
+    fn = T.train_chunk_fn(model_cfg, train_cfg, num_steps, over_seeds="single")
     started = time.perf_counter()
     compiled = fn.lower(state, data, stats, seed).compile()
     return compiled, time.perf_counter() - started

@@ -32,7 +32,8 @@ import numpy as np
 
 from envs.registry import KNOWN_ENVS, get_spec
 
-PRESETS = ("smoke", "paper")
+PRESETS = ("smoke", "medium", "paper")
+PARALLEL_MODES = ("none", "data", "seeds", "auto")  # ltdt_jax.parallel.MODES (not imported: no JAX at parse time)
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share a seed with training data
 ADAPT_SEED_OFFSET = 2_000_000
 
@@ -61,6 +62,8 @@ class Sizes:
 
 _SMOKE_MODEL = dict(embed_dim=64, n_layers=1, n_heads=1, context_len=4, dropout=0.1)
 _SMOKE_TRAIN = dict(batch_size=32, learning_rate=1e-3, warmup_steps=50, steps_per_call=100, checkpoint_every=200)
+_MEDIUM_MODEL = dict(embed_dim=96, n_layers=2, n_heads=2, context_len=6, dropout=0.1)
+_MEDIUM_TRAIN = dict(batch_size=32, learning_rate=1e-3, warmup_steps=150, steps_per_call=250, checkpoint_every=500)
 
 # Paper sizes (main text): RQ1 100 / 1,000 / 20,000 / 10,000 trajectories for HomeGrid / ALFWorld
 # / Messenger / MetaWorld; RQ2 pre-training 6,432 / 1,000 / 20,000 / 10,000; 5 runs x 100 seeds.
@@ -72,6 +75,14 @@ SIZES: dict[tuple[str, str], Sizes] = {
                                  dict(_SMOKE_MODEL, state_encoder="linear"), _SMOKE_TRAIN),
     ("smoke", "metaworld"): Sizes(30, 30, 10, (0, 1), "tiny", 300, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
     ("smoke", "alfworld"): Sizes(12, 12, 6, (0, 1), "tiny", 200, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
+    # medium: the largest sizes whose rq1 + rq2 (5/10/20 shots) run in well under an hour per
+    # environment on a 2-core laptop CPU; used for the README's results table.
+    ("medium", "toy"): Sizes(1_000, 1_000, 50, (0, 1, 2), "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
+    ("medium", "messenger"): Sizes(1_000, 1_000, 50, (0, 1, 2), "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
+    ("medium", "homegrid"): Sizes(100, 500, 50, (0, 1, 2), "tiny", 1_500, 300,
+                                  dict(_MEDIUM_MODEL, state_encoder="linear"), _MEDIUM_TRAIN),
+    ("medium", "metaworld"): Sizes(200, 200, 20, (0, 1, 2), "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
+    ("medium", "alfworld"): Sizes(60, 60, 20, (0, 1, 2), "tiny", 1_000, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
     ("paper", "toy"): Sizes(2_000, 2_000, 100, (0, 1, 2, 3, 4), "tiny", 3_000, 1_000, dict(embed_dim=64)),
     ("paper", "homegrid"): Sizes(100, 6_432, 100, (0, 1, 2, 3, 4), "homegrid"),
     ("paper", "alfworld"): Sizes(1_000, 1_000, 100, (0, 1, 2, 3, 4), "alfworld"),
@@ -115,6 +126,14 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                    help="token that predicts the action: language (paper) or state (official code)")
     p.add_argument("--workers", type=int, default=1, help="data-generation worker processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--parallel", default="none", choices=PARALLEL_MODES,
+                   help="training over every device (of every process): seeds spread over devices, the batch "
+                        "split over them (data), both (auto), or one device (none); see ltdt_jax/parallel.py")
+    p.add_argument("--coordinator", default=None,
+                   help="host:port of process 0, for a run over several processes or hosts; start the same "
+                        "command in each, with the same --run-dir on a shared file system (README)")
+    p.add_argument("--num-processes", type=int, default=1, help="processes in a multi-process run (with --coordinator)")
+    p.add_argument("--process-id", type=int, default=0, help="this process's index in [0, --num-processes)")
     return p
 
 
@@ -137,6 +156,15 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     if args.pool is not None and not Path(args.pool).is_file():
         raise UsageError(f"--pool {args.pool} is not a file")
+    if getattr(args, "coordinator", None):
+        from ltdt_jax.parallel import initialize
+
+        try:
+            initialize(args.coordinator, args.num_processes, args.process_id)
+        except ValueError as err:
+            raise UsageError(f"--coordinator/--num-processes/--process-id: {err}") from None
+    elif getattr(args, "num_processes", 1) != 1:
+        raise UsageError("--num-processes above 1 needs --coordinator host:port (the address of process 0)")
     get_spec(args.env)  # imports the environment: a missing simulator fails here, before any work
 
 
@@ -195,6 +223,17 @@ class Context:
         sizes = SIZES[(args.preset, args.env)]
         self.sizes = sizes
         self.seeds = tuple(args.seeds) if args.seeds else sizes.seeds
+        if args.parallel != "none":  # an impossible device layout fails now, before any work
+            import jax
+
+            from ltdt_jax.config import PRESETS as MODEL_PRESETS
+            from ltdt_jax.parallel import mesh_shape
+
+            batch = sizes.train_overrides.get("batch_size", MODEL_PRESETS[sizes.model_preset]["train"]["batch_size"])
+            try:
+                mesh_shape(args.parallel, len(self.seeds), batch, jax.device_count())
+            except ValueError as err:
+                raise UsageError(f"--parallel {args.parallel}: {err}") from None
         self.eval_episodes = args.eval_episodes or sizes.eval_episodes
         self.run_dir = run_dir_for(args, command)
         self.data_root = Path(args.data_dir) if args.data_dir else self.run_dir / "data"
@@ -231,6 +270,8 @@ class Context:
         }
         root = self.data_root / f"{env}-{task_set}-n{num}-{digest(key_fields)}"
         wanted = [s for s in settings if not (root / s / "meta.json").is_file()]
+        if wanted and self.other_process_writes():
+            wanted = []
         if wanted:
             trajectories = self._trajectories(root, task_set, num, seed_offset)
             atlas = self.atlas()
@@ -240,9 +281,24 @@ class Context:
                 atlas=atlas, extra_meta={"task_set": task_set, "generator": key_fields,
                                          "kept_only_successful": env in KEEP_SUCCESSFUL_ONLY},
             )
+        self.sync_processes(f"datasets {root.name}")
         for s in settings:
             load_dataset(root / s, verify_checksums=False)  # fail early on a damaged cache
         return {s: root / s for s in settings}
+
+    # -- several processes (--coordinator): process 0 writes the datasets, the others wait -----
+    def other_process_writes(self) -> bool:
+        if not self.args.coordinator:
+            return False
+        import jax
+
+        return jax.process_index() != 0
+
+    def sync_processes(self, name: str) -> None:
+        if self.args.coordinator:
+            from jax.experimental import multihost_utils
+
+            multihost_utils.sync_global_devices(name)
 
     def _trajectories(self, root: Path, task_set: str, num: int, seed_offset: int):
         from ltdt_jax.generate import collect
@@ -319,7 +375,9 @@ class Context:
         self.log(f"training {name} ({len(self.seeds)} seeds, {train_cfg.num_steps} steps) in {agent_dir}")
         atlas = self.atlas() if model_cfg.state_encoder == "tiles" else None
         train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
-              init_params=init_params, extra_meta={"agent": name}, progress=self.progress)
+              init_params=init_params, extra_meta={"agent": name}, progress=self.progress,
+              # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
+              parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
         write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
         return agent_dir
 

@@ -33,7 +33,7 @@ from experiments.teach import ContextBuffer
 SETTINGS = ("none", "template_h")
 MISTAKES = ("navigation", "pick_drop", "bin")  # envs.homegrid.behaviour.MISTAKE_KINDS
 MISTAKE_LABELS = {"navigation": "Navigation", "pick_drop": "Object Pick/Drop", "bin": "Bin manipulation"}
-RUNS = {"smoke": 20, "paper": 500}
+RUNS = {"smoke": 20, "medium": 100, "paper": 500}
 HISTORY = ("aligned", "mistake_only")
 # Paper appendix table (% correct next action, 500 runs): (No Lang, Template Hindsight), mean ± spread.
 PAPER = {"navigation": ((37.6, 0.3), (46.2, 0.2)), "pick_drop": ((37.4, 2.5), (41.8, 1.6)),

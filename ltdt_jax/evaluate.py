@@ -1,7 +1,7 @@
 """Batched online evaluation: S trained seeds x E episodes stepped together.
 
 Environments are NumPy (gymnasium-style ``reset(seed)`` / ``step(action)``); the policy is one
-jitted, vmapped call per time step for all S x E of them, over a fixed-shape context buffer of
+jitted call per time step for all S x E of them, over a fixed-shape context buffer of
 the last K steps (right-aligned, left-padded), so it compiles once. Finished episodes are masked,
 not removed. The return-to-go starts at ``target_return / return_scale`` and drops by
 ``reward / return_scale`` after each step, as in the Decision Transformer.
@@ -23,7 +23,7 @@ import numpy as np
 from envs.registry import get_spec
 from ltdt_jax import model as ltdt_model
 from ltdt_jax.config import ModelConfig
-from ltdt_jax.train import unroll_seeds
+from ltdt_jax.train import seeds_in_sequence
 
 # Two-sided 95% Student-t quantiles for small numbers of runs (df = n - 1); 1.96 beyond.
 _T95 = {1: 12.706, 2: 4.303, 3: 3.182, 4: 2.776, 5: 2.571, 6: 2.447, 7: 2.365, 8: 2.306, 9: 2.262,
@@ -48,21 +48,16 @@ def summarise(values: Sequence[float]) -> dict[str, float]:
 
 @functools.lru_cache(maxsize=None)
 def _policy_fn(model_cfg: ModelConfig):
-    """jit(vmap over agents) of the action outputs at the last context step; one per config, so
+    """jit(map over agents) of the action outputs at the last context step; one per config, so
     every policy of the same architecture shares the compiled function."""
 
     def last_step(params, context, stats):
         out = ltdt_model.apply(params, model_cfg, context, stats, train=False)
         return [l[:, -1] for l in out["logits"]] if model_cfg.action_heads else out["action"][:, -1]
 
-    if unroll_seeds(model_cfg):  # see train.unroll_seeds: vmapped convolutions are slow on CPU
-        def over_agents(params, context, stats):
-            num = jax.tree_util.tree_leaves(params)[0].shape[0]
-            outs = [last_step(jax.tree_util.tree_map(lambda x: x[i], params),
-                              jax.tree_util.tree_map(lambda x: x[i], context), stats) for i in range(num)]
-            return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *outs)
-
-        return jax.jit(over_agents)
+    if seeds_in_sequence():  # see train.seeds_in_sequence: on CPU, agents one after another
+        return jax.jit(lambda params, context, stats: jax.lax.map(
+            lambda xs: last_step(xs[0], xs[1], stats), (params, context)))
     return jax.jit(jax.vmap(last_step, in_axes=(0, 0, None)))
 
 

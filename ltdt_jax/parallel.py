@@ -16,7 +16,8 @@ steps), compiled for the mesh:
   run to float rounding (``tests/test_parallel.py``).
 * ``seeds``: the leading seed axis of the stacked train state is sharded over ``seeds``, so a
   sweep of S seeds on n devices puts S / n seeds on each, with no communication at all.
-* ``auto`` puts gcd(S, n) devices on ``seeds`` and the rest on ``data``.
+* ``auto`` puts gcd(S, n) devices on ``seeds`` and as many of the rest on ``data`` as split
+  the batch evenly (a mesh may leave devices out, never refuses).
 * Several hosts: every process calls ``initialize(coordinator, num_processes, process_id)``
   first and then runs the same program with the same inputs; the mesh spans every host's
   devices. ``python -m ltdt_jax.parallel`` (see ``main``) checks such a set-up end to end.
@@ -78,6 +79,8 @@ def mesh_shape(mode: str, num_seeds: int, batch_size: int, num_devices: int) -> 
         return 1, 1
     seed_devices = {"data": 1, "seeds": n, "auto": math.gcd(int(num_seeds), n)}[mode]
     data_devices = n // seed_devices
+    if mode == "auto":  # never refuses: leaves out devices that would split the batch unevenly
+        data_devices = math.gcd(data_devices, int(batch_size))
     if num_seeds % seed_devices:
         raise ValueError(f"{num_seeds} seeds cannot be split evenly over {seed_devices} devices; "
                          f"use a multiple of {seed_devices} seeds, or parallel mode 'auto' or 'data'")

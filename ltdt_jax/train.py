@@ -1,5 +1,5 @@
 """Training: windows sampled on the device, a jitted ``lax.scan`` of train steps, several seeds
-``vmap``-ed in one jit, Orbax checkpoints with exact resume.
+in one jit (``vmap``-ed, or one after another on CPU), Orbax checkpoints with exact resume.
 
 Keys are derived, never stored: the batch key of step s of seed i is
 ``fold_in(fold_in(key(i), BATCH_STREAM), s)``, so a resumed run draws the same batches and dropout
@@ -139,11 +139,12 @@ def init_train_state(key: jax.Array, model_cfg: ModelConfig, train_cfg: TrainCon
 
 
 def abstract_train_state(model_cfg: ModelConfig, train_cfg: TrainConfig, num_seeds: int):
-    """Shapes and dtypes of a seed-stacked train state (the target an Orbax restore fills)."""
+    """Shapes and dtypes of a seed-stacked train state (the target an Orbax restore fills), on
+    this process's first device, whatever mesh wrote the checkpoint."""
     keys = jnp.arange(num_seeds)
-    return jax.eval_shape(
-        jax.vmap(lambda s: init_train_state(jax.random.key(s), model_cfg, train_cfg)), keys
-    )
+    shapes = jax.eval_shape(jax.vmap(lambda s: init_train_state(jax.random.key(s), model_cfg, train_cfg)), keys)
+    local = jax.sharding.SingleDeviceSharding(jax.local_devices()[0])
+    return jax.tree_util.tree_map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=local), shapes)
 
 
 def train_step(model_cfg: ModelConfig, train_cfg: TrainConfig, state: dict, data: DeviceData,
@@ -175,39 +176,52 @@ def train_step(model_cfg: ModelConfig, train_cfg: TrainConfig, state: dict, data
 TRACE_COUNTS: dict[tuple, int] = {}  # how often each chunk function was traced (tests: compile once)
 
 
+SEED_MODES = ("auto", "vmap", "sequence", "single")
+
+
+def train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: int, over_seeds: str = "auto"):
+    """jit(over seeds(scan of ``num_steps`` train steps)); data and stats are arguments.
+
+    ``over_seeds``: ``vmap`` the seeds, run them in ``sequence`` (a ``lax.map``), ``auto`` (the
+    sequence on CPU, see ``seeds_in_sequence``; vmap elsewhere), or ``single`` (one unstacked seed).
+    """
+    if over_seeds not in SEED_MODES:
+        raise ValueError(f"over_seeds={over_seeds!r}; choose one of {', '.join(SEED_MODES)}")
+    if over_seeds == "auto":
+        over_seeds = "sequence" if seeds_in_sequence() else "vmap"
+    return _train_chunk_fn(model_cfg, train_cfg, num_steps, over_seeds)
+
+
 @functools.lru_cache(maxsize=None)
-def train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: int, vmapped: bool = True):
-    """jit(vmap over seeds(scan of ``num_steps`` train steps)); data and stats are arguments."""
+def _train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: int, over_seeds: str):
+    key = (model_cfg, train_cfg, num_steps, over_seeds)
 
     def chunk(state, data, stats, seed):
-        TRACE_COUNTS[(model_cfg, train_cfg, num_steps, vmapped)] = TRACE_COUNTS.get((model_cfg, train_cfg, num_steps, vmapped), 0) + 1
+        TRACE_COUNTS[key] = TRACE_COUNTS.get(key, 0) + 1
 
         def body(carry, _):
             return train_step(model_cfg, train_cfg, carry, data, stats, seed)
 
         return jax.lax.scan(body, state, None, length=num_steps)
 
-    if not vmapped:
-        chunk_fn = chunk
-    elif unroll_seeds(model_cfg):
-        chunk_fn = functools.partial(over_seeds_unrolled, chunk)
-    else:
-        chunk_fn = jax.vmap(chunk, in_axes=(0, None, None, 0))
+    chunk_fn = {"single": chunk, "sequence": functools.partial(over_seeds_in_sequence, chunk),
+                "vmap": jax.vmap(chunk, in_axes=(0, None, None, 0))}[over_seeds]
     return jax.jit(chunk_fn, donate_argnums=(0,))
 
 
-def unroll_seeds(model_cfg: ModelConfig) -> bool:
-    """Convolutions are run seed by seed: XLA:CPU executes a vmapped convolution (one kernel per
-    seed, a grouped convolution) about 3x slower than the seeds one after another."""
-    return model_cfg.state_encoder in ("cnn", "tiles")
+def seeds_in_sequence() -> bool:
+    """On CPU, seeds run one after another inside the jit: XLA:CPU executes a vmapped matrix
+    product (a batched GEMM) or convolution (a grouped one) slower than the seeds in turn,
+    e.g. 5 seeds of the ALFWorld preset at 5.5 vmapped against 6.6 seed-steps/s in sequence on
+    one core (benchmarks/README.md). Accelerators vmap."""
+    return jax.default_backend() == "cpu"
 
 
-def over_seeds_unrolled(fn, stacked, *shared_then_per_seed):
-    """``vmap(fn, in_axes=(0, None, None, 0))`` written as an unrolled loop inside one jit."""
+def over_seeds_in_sequence(fn, stacked, *shared_then_per_seed):
+    """``vmap(fn, in_axes=(0, ..., 0))`` (leading and last arguments per seed, the others shared)
+    as a ``lax.map``: one seed at a time, inside one jit, compiled once whatever the seed count."""
     *shared, per_seed = shared_then_per_seed
-    num_seeds = per_seed.shape[0]
-    outs = [fn(jax.tree_util.tree_map(lambda x: x[i], stacked), *shared, per_seed[i]) for i in range(num_seeds)]
-    return jax.tree_util.tree_map(lambda *xs: jnp.stack(xs), *outs)
+    return jax.lax.map(lambda xs: fn(xs[0], *shared, xs[1]), (stacked, per_seed))
 
 
 class TrainingDiverged(RuntimeError):
@@ -240,6 +254,7 @@ def train(
     extra_meta: Mapping[str, Any] | None = None,
     stop_at: int | None = None,
     progress: bool = True,
+    parallel: str = "none",
 ) -> TrainResult:
     """Train one agent per seed, all in one jit, checkpointing into ``run_dir/checkpoints``.
 
@@ -248,6 +263,9 @@ def train(
     ``init_params`` (seed-stacked) starts from given weights, e.g. a pre-trained agent for RQ2.
     ``stop_at`` ends this call early at that step (after saving), as a time-boxed slice of the
     run; calling again with the same arguments continues it.
+    ``parallel`` (``ltdt_jax.parallel.MODES``) lays seeds and/or the batch over every device of
+    every process (call ``ltdt_jax.parallel.initialize`` first on several hosts); ``none`` is the
+    single-device path.
     """
     check_compatible(dataset, model_cfg, where=str(dataset.meta.get("path", "dataset")))
     run_dir = Path(run_dir)
@@ -263,6 +281,12 @@ def train(
     try:
         state = _initial_state(ckpt, model_cfg, train_cfg, seeds, init_params)
         step = int(np.asarray(state["step"])[0])
+        mesh = None
+        if parallel != "none":
+            from ltdt_jax import parallel as par
+
+            mesh = par.make_mesh(parallel, len(seeds), train_cfg.batch_size)
+            state, data, stats, seed_array = par.place(mesh, state, data, stats, seed_array)
         chunk = train_cfg.steps_per_call
         save_every = max(chunk, math.ceil(train_cfg.checkpoint_every / chunk) * chunk)
         metrics_file = run_dir / "metrics.jsonl"
@@ -273,7 +297,11 @@ def train(
         end = train_cfg.num_steps if stop_at is None else min(stop_at, train_cfg.num_steps)
         while step < end:
             n = min(chunk, end - step)
-            state, metrics = train_chunk_fn(model_cfg, train_cfg, n)(state, data, stats, seed_array)
+            if mesh is None:
+                state, metrics = train_chunk_fn(model_cfg, train_cfg, n)(state, data, stats, seed_array)
+            else:
+                state, metrics = par.train_chunk_fn(model_cfg, train_cfg, n, mesh)(state, data, stats, seed_array)
+                metrics = par.fetch(metrics)
             loss = np.asarray(metrics["loss"])  # [S, n]
             if not np.all(np.isfinite(loss)):
                 seed_idx, offset = map(int, np.argwhere(~np.isfinite(loss))[0])

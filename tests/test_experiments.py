@@ -100,7 +100,7 @@ def test_messenger_rq1_smoke(tmp_path):
 
 @pytest.mark.parametrize("argv, message", [
     (["--env", "atari"], "unknown environment 'atari'"),
-    (["--env", "toy", "--preset", "huge"], "unknown preset 'huge'; choose one of: smoke, paper"),
+    (["--env", "toy", "--preset", "huge"], "unknown preset 'huge'; choose one of: smoke, medium, paper"),
     (["--env", "toy", "--settings", "pool_xyz"], "unknown language setting"),
     (["--env", "toy", "--eval-episodes", "0"], "--eval-episodes must be at least 1"),
 ])

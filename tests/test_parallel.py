@@ -1,6 +1,7 @@
 """Training across devices: a data-sharded step equals the one-device step, seeds spread evenly
 over devices, and the multi-process launch path works (4 host CPU devices stand in for 4 chips)."""
 import json
+import re
 import os
 import socket
 import subprocess
@@ -110,6 +111,8 @@ def test_auto_mode_shards_seeds_and_batch_together():
 def test_uneven_layouts_are_refused_with_the_fix_named():
     assert parallel.mesh_shape("none", 3, 64, 8) == (1, 1)
     assert parallel.mesh_shape("auto", 6, 64, 4) == (2, 2)
+    assert parallel.mesh_shape("auto", 3, 1, 4) == (1, 1)  # batch 1 (Messenger adaptation): one device
+    assert parallel.mesh_shape("auto", 2, 6, 8) == (2, 2)
     with pytest.raises(ValueError, match="multiple of 4 seeds"):
         parallel.mesh_shape("seeds", 6, 64, 4)
     with pytest.raises(ValueError, match="batch_size 6 .* multiple of 4"):
@@ -151,3 +154,69 @@ def test_two_processes_train_like_one_device():
     loss_diff = float(diff.split("loss difference| ")[1].split(",")[0])
     param_diff = float(diff.split("parameter difference| ")[1])
     assert loss_diff < 1e-5 and param_diff < 1e-4, diff
+
+
+TRAIN_SCRIPT = textwrap.dedent("""
+    import json, sys
+    import jax, numpy as np
+    sys.path.insert(0, "tests")
+    from conftest import random_dataset
+    from ltdt_jax import train as T
+    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.config import ModelConfig, TrainConfig
+
+    model = ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1, n_heads=2,
+                        context_len=3, max_timestep=16, dropout=0.1)
+    train = TrainConfig(batch_size=8, learning_rate=3e-3, warmup_steps=2, num_steps=6, steps_per_call=3,
+                        checkpoint_every=3, grad_clip=1.0)
+    ds = random_dataset(num_traj=12, max_len=9)
+    root = sys.argv[1]
+    T.train(model, train, ds, root + "/one", seeds=[1, 2, 3, 4], progress=False)
+    T.train(model, train, ds, root + "/mesh", seeds=[1, 2, 3, 4], progress=False, parallel="auto", stop_at=3)
+    T.train(model, train, ds, root + "/mesh", seeds=[1, 2, 3, 4], progress=False, parallel="auto")  # resumes
+    one, mesh = (jax.tree_util.tree_leaves(load_agent(root + d + "/checkpoints")[2]) for d in ("/one", "/mesh"))
+    print("RESULT" + json.dumps({"diff": max(float(np.abs(a - b).max()) for a, b in zip(one, mesh)),
+                                 "shape": list(one[0].shape)}))
+""")
+
+
+def test_train_over_a_device_mesh_resumes_and_equals_one_device(tmp_path):
+    """``train(..., parallel=...)`` (the experiments' --parallel): 4 seeds and the batch over 4
+    devices, interrupted after one chunk and resumed, end where the one-device run ends."""
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    proc = subprocess.run([sys.executable, "-c", TRAIN_SCRIPT, str(tmp_path)], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=900)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    result = json.loads(next(l for l in proc.stdout.splitlines() if l.startswith("RESULT"))[len("RESULT"):])
+    assert result["shape"][0] == 4 and result["diff"] < 1e-5, result
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--num-processes", "2"], "needs --coordinator host:port"),
+    (["--coordinator", "localhost", "--num-processes", "2"], "give host:port of process 0"),
+    (["--coordinator", "localhost:1234", "--num-processes", "2", "--process-id", "5"], r"process_id=5"),
+])
+def test_experiment_multi_process_flags_are_checked_before_any_work(argv, message, capsys):
+    from experiments import rq1
+
+    with pytest.raises(SystemExit) as exit_info:
+        rq1.main(["--env", "toy", "--run-dir", "/nonexistent/never-made", *argv])
+    assert exit_info.value.code == 2
+    assert re.search(message, capsys.readouterr().err)
+
+
+@pytest.mark.slow
+def test_an_experiment_runs_over_two_processes(tmp_path):
+    """The README's multi-host rq1 launch on one machine: 2 processes x 2 CPU devices, one run dir."""
+    port = _free_port()
+    env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu", HF_HUB_OFFLINE="1")
+    cmd = [sys.executable, "-m", "experiments.rq1", "--env", "toy", "--trajectories", "40", "--train-steps", "40",
+           "--eval-episodes", "2", "--seeds", "0", "1", "--parallel", "auto", "--run-dir", str(tmp_path / "run"),
+           "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--no-progress"]
+    procs = [subprocess.Popen(cmd + ["--process-id", str(i)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
+                              stderr=subprocess.PIPE, text=True) for i in range(2)]
+    outs = [p.communicate(timeout=900) for p in procs]
+    for p, (_, stderr) in zip(procs, outs):
+        assert p.returncode == 0, stderr[-4000:]
+    results = json.loads((tmp_path / "run" / "results.json").read_text())
+    assert {row["setting"] for row in results["rows"]} == {"none", "template_h", "template_f", "template_hf", "pool_hf"}

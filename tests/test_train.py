@@ -99,17 +99,30 @@ def test_resume_refuses_a_different_config(tmp_path, dataset):
         T.train(MODEL, other, dataset, tmp_path / "r", seeds=[0], progress=False)
 
 
-def test_vmapped_seed_equals_single_run(tmp_path, dataset):
+def test_seeds_trained_together_equal_single_runs(tmp_path, dataset):
     both = T.train(MODEL, TRAIN, dataset, tmp_path / "both", seeds=[1, 2], progress=False)
     single = T.train(MODEL, TRAIN, dataset, tmp_path / "single", seeds=[2], progress=False)
     second = jax.tree_util.tree_map(lambda x: x[1], params_of(both))
     assert_trees_equal(second, jax.tree_util.tree_map(lambda x: x[0], params_of(single)), exact=False)
-    # and the unvmapped step gives the same trajectory of parameters
+
+
+@pytest.mark.parametrize("over_seeds", ["vmap", "sequence"])
+def test_each_way_over_seeds_gives_the_single_seed_trajectory(dataset, over_seeds):
+    """Both ways of stacking seeds (vmap on accelerators, lax.map on CPU) equal the unstacked step."""
     data = T.to_device(dataset, TRAIN.return_scale)
     stats = {"mean": jnp.asarray(dataset.state_mean), "std": jnp.asarray(dataset.state_std)}
+    seeds = jnp.array([1, 2], jnp.int32)
+    stacked = jax.vmap(lambda k: T.init_train_state(jax.random.key(k), MODEL, TRAIN))(seeds)
+    stacked, _ = T.train_chunk_fn(MODEL, TRAIN, 20, over_seeds)(stacked, data, stats, seeds)
     state = T.init_train_state(jax.random.key(2), MODEL, TRAIN)
-    state, _ = T.train_chunk_fn(MODEL, TRAIN, TRAIN.num_steps, vmapped=False)(state, data, stats, jnp.int32(2))
-    assert_trees_equal(jax.tree_util.tree_map(np.asarray, state["params"]), second, exact=False)
+    state, _ = T.train_chunk_fn(MODEL, TRAIN, 20, "single")(state, data, stats, jnp.int32(2))
+    assert_trees_equal(jax.tree_util.tree_map(lambda x: np.asarray(x[1]), stacked["params"]),
+                       jax.tree_util.tree_map(np.asarray, state["params"]), exact=False)
+
+
+def test_unknown_way_over_seeds_is_refused():
+    with pytest.raises(ValueError, match="choose one of auto, vmap, sequence, single"):
+        T.train_chunk_fn(MODEL, TRAIN, 2, "pmap")
 
 
 def test_checkpoint_holds_everything_evaluation_needs(tmp_path, dataset):
@@ -174,12 +187,12 @@ def test_sigkill_mid_run_resumes_from_the_latest_checkpoint(tmp_path):
 
 
 def test_cnn_seeds_run_one_after_another_and_equal_single_runs(tmp_path):
-    """CNN models loop over seeds inside the jit (vmapped convolutions are slow on CPU)."""
+    """On CPU, seeds run in sequence inside the jit (vmapped convolutions and GEMMs are slow there)."""
     ds = random_dataset(state_shape=(8, 8, 3))
     model = ModelConfig(state_shape=(8, 8, 3), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1,
                         context_len=3, max_timestep=16, state_encoder="cnn", cnn_channels=(4, 4), cnn_hidden=8)
     cfg = TrainConfig(batch_size=4, num_steps=10, steps_per_call=5, checkpoint_every=10, warmup_steps=2)
-    assert T.unroll_seeds(model)
+    assert T.seeds_in_sequence()
     both = T.train(model, cfg, ds, tmp_path / "both", seeds=[1, 2], progress=False)
     single = T.train(model, cfg, ds, tmp_path / "single", seeds=[2], progress=False)
     assert_trees_equal(jax.tree_util.tree_map(lambda x: x[1], params_of(both)),
