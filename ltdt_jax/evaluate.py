@@ -46,23 +46,59 @@ def summarise(values: Sequence[float]) -> dict[str, float]:
             "ci95": t95(n - 1) * std / math.sqrt(n) if n > 1 else float("nan"), "n": n}
 
 
+def _over_agents(fn):
+    """jit of ``fn(params, *per_agent, stats)`` over the leading agent axis of ``params`` and of
+    every per-agent argument: in sequence on CPU (see ``train.seeds_in_sequence``), else vmap."""
+    if seeds_in_sequence():
+        return jax.jit(lambda params, *args: jax.lax.map(lambda xs: fn(*xs, args[-1]), (params, *args[:-1])))
+    return jax.jit(lambda params, *args: jax.vmap(lambda *xs: fn(*xs, args[-1]))(params, *args[:-1]))
+
+
+def _last_step(model_cfg: ModelConfig, out):
+    return [l[:, -1] for l in out["logits"]] if model_cfg.action_heads else out["action"][:, -1]
+
+
 @functools.lru_cache(maxsize=None)
 def _policy_fn(model_cfg: ModelConfig):
-    """jit(map over agents) of the action outputs at the last context step; one per config, so
-    every policy of the same architecture shares the compiled function."""
+    """The action outputs at the last context step, for every agent; one per config, so every
+    policy of the same architecture shares the compiled function."""
 
     def last_step(params, context, stats):
-        out = ltdt_model.apply(params, model_cfg, context, stats, train=False)
-        return [l[:, -1] for l in out["logits"]] if model_cfg.action_heads else out["action"][:, -1]
+        return _last_step(model_cfg, ltdt_model.apply(params, model_cfg, context, stats, train=False))
 
-    if seeds_in_sequence():  # see train.seeds_in_sequence: on CPU, agents one after another
-        return jax.jit(lambda params, context, stats: jax.lax.map(
-            lambda xs: last_step(xs[0], xs[1], stats), (params, context)))
-    return jax.jit(jax.vmap(last_step, in_axes=(0, 0, None)))
+    return _over_agents(last_step)
+
+
+@functools.lru_cache(maxsize=None)
+def _cached_policy_fns(model_cfg: ModelConfig):
+    """(full, incremental) versions of ``_policy_fn`` that also return the state embeddings
+    [E, K, H]; ``incremental`` encodes only the newest state and reuses the previous call's
+    embeddings of the others, shifted by one step."""
+
+    def full(params, context, stats):
+        emb = ltdt_model.encode_states(params, model_cfg, context["states"], stats)
+        return incremental_from(params, context, emb, stats)
+
+    def incremental(params, context, previous, newest, stats):
+        emb = jnp.concatenate([previous[:, 1:], ltdt_model.encode_states(params, model_cfg, newest, stats)], axis=1)
+        return incremental_from(params, context, emb, stats)
+
+    def incremental_from(params, context, emb, stats):
+        rest = {k: v for k, v in context.items() if k != "states"}
+        out = ltdt_model.apply(params, model_cfg, {**rest, "state_embedding": emb}, stats, train=False)
+        return _last_step(model_cfg, out), emb
+
+    return _over_agents(full), _over_agents(incremental)
 
 
 class ModelPolicy:
-    """The LTDT agents of S seeds: one jitted call maps contexts [S, E, K, ...] to actions."""
+    """The LTDT agents of S seeds: one jitted call maps contexts [S, E, K, ...] to actions.
+
+    With an image encoder (``cnn``, ``tiles``) the policy keeps the state embeddings of its last
+    call: when the new context's states are the last one's shifted by one step (the evaluator's
+    sliding window), only the newest state goes through the CNN, a K-fold saving. Any other
+    context is encoded in full, so callers need not know about the cache.
+    """
 
     def __init__(self, model_cfg: ModelConfig, params: Any, stats: Mapping[str, np.ndarray]):
         self.cfg = model_cfg
@@ -70,9 +106,26 @@ class ModelPolicy:
         self.stats = {k: jnp.asarray(v) for k, v in stats.items()}
         self.num_agents = int(jax.tree_util.tree_leaves(params)[0].shape[0])
         self._logits = _policy_fn(model_cfg)
+        self.caches_states = model_cfg.state_encoder in ("cnn", "tiles")
+        self._last_states, self._embeddings = None, None
+        self.calls = {"full": 0, "incremental": 0}
 
     def logits(self, context: Mapping[str, np.ndarray]):
-        return self._logits(self.params, {k: jnp.asarray(v) for k, v in context.items()}, self.stats)
+        if not self.caches_states:
+            return self._logits(self.params, {k: jnp.asarray(v) for k, v in context.items()}, self.stats)
+        states = np.array(context["states"])  # a copy: callers shift their buffers in place
+        rest = {k: jnp.asarray(v) for k, v in context.items() if k != "states"}
+        full, incremental = _cached_policy_fns(self.cfg)
+        last = self._last_states
+        if last is not None and last.shape == states.shape and np.array_equal(states[:, :, :-1], last[:, :, 1:]):
+            out, self._embeddings = incremental(self.params, rest, self._embeddings, jnp.asarray(states[:, :, -1:]),
+                                                self.stats)
+            self.calls["incremental"] += 1
+        else:
+            out, self._embeddings = full(self.params, {**rest, "states": jnp.asarray(states)}, self.stats)
+            self.calls["full"] += 1
+        self._last_states = states
+        return out
 
     def __call__(self, context: Mapping[str, np.ndarray], infos: Sequence[Mapping]) -> np.ndarray:
         out = self.logits(context)

@@ -157,7 +157,10 @@ class LTDT(nn.Module):
         )  # [B, K, H]
         task = Dense2D(H, dtype=dtype, name="task")(batch["task"])[:, None]  # [B, 1, H]
         returns = Dense2D(H, dtype=dtype, name="rtg")(batch["rtg"][..., None])
-        state = StateEncoder(cfg, name="state")(batch["states"], stats)
+        if "state_embedding" in batch:  # encoded earlier (``encode_states``), e.g. by the evaluator's cache
+            state = batch["state_embedding"].astype(dtype)
+        else:
+            state = StateEncoder(cfg, name="state")(batch["states"], stats)
         if cfg.obs_text:
             state = state + Dense2D(H, dtype=dtype, name="obs_text")(batch["obs_text"])
         lang = Dense2D(H, dtype=dtype, name="lang")(batch["lang"])
@@ -203,6 +206,12 @@ def init_params(key: Array, cfg: ModelConfig) -> Any:
 def apply(params, cfg: ModelConfig, batch, stats, train: bool = False, dropout_key: Array | None = None):
     rngs = {"dropout": dropout_key} if train else {}
     return LTDT(cfg).apply({"params": params}, batch, stats, train, rngs=rngs)
+
+
+def encode_states(params, cfg: ModelConfig, states: Array, stats) -> Array:
+    """The state encoder alone: states [B, K, *S] -> [B, K, embed_dim], what ``apply`` computes
+    for them; pass it back as ``batch["state_embedding"]`` (in place of ``states``)."""
+    return StateEncoder(cfg).apply({"params": params["state"]}, states, stats)
 
 
 def action_loss(cfg: ModelConfig, outputs, batch) -> Array:

@@ -68,3 +68,53 @@ def test_summary_statistics():
     assert s["mean"] == 3.0 and s["std"] == pytest.approx(np.std([1, 2, 3, 4, 5], ddof=1))
     assert s["ci95"] == pytest.approx(2.776 * s["std"] / np.sqrt(5))
     assert t95(100) == 1.96 and np.isnan(summarise([1.0])["ci95"])
+
+
+@pytest.mark.parametrize("encoder_kind", ["cnn", "tiles"])
+def test_image_policies_encode_only_the_newest_state_and_match_a_full_recompute(encoder_kind):
+    """The policy's state-embedding cache (a K-fold saving for image encoders) changes no output."""
+    import jax
+
+    from ltdt_jax import model as ltdt_model
+    from ltdt_jax.config import ModelConfig
+    from ltdt_jax.evaluate import ModelPolicy, _policy_fn
+
+    shape = (3, 3) if encoder_kind == "tiles" else (8, 8, 3)
+    cfg = ModelConfig(state_shape=shape, action_heads=(4, 2), lang_dim=8, embed_dim=16, n_layers=1, context_len=3,
+                      max_timestep=32, state_encoder=encoder_kind, cnn_channels=(4, 4), cnn_hidden=8)
+    rng = np.random.default_rng(0)
+    _, stats = ltdt_model.dummy_inputs(cfg)  # the tile size init_params assumes
+    if encoder_kind == "tiles":
+        stats["atlas"] = rng.integers(0, 255, (5, *np.shape(stats["atlas"])[1:])).astype(np.uint8)
+    stats = {k: np.asarray(v) for k, v in stats.items()}
+    S, E, K = 2, 3, cfg.context_len
+    params = jax.vmap(lambda k: ltdt_model.init_params(k, cfg))(jax.random.split(jax.random.key(1), S))
+    policy = ModelPolicy(cfg, params, stats)
+    assert policy.caches_states
+
+    def new_state():
+        if encoder_kind == "tiles":
+            return rng.integers(0, 5, (S, E, *shape)).astype(np.uint8)
+        return rng.standard_normal((S, E, *shape)).astype(np.float32)
+
+    first = new_state()
+    ctx = {"states": np.zeros((S, E, K, *shape), first.dtype), "actions": np.zeros((S, E, K, 2), np.int32),
+           "rtg": np.ones((S, E, K), np.float32), "lang": np.zeros((S, E, K, 8), np.float32),
+           "timesteps": np.zeros((S, E, K), np.int32), "mask": np.zeros((S, E, K), bool),
+           "task": rng.standard_normal((S, E, 8)).astype(np.float32)}
+    for t in range(6):
+        for key in ("states", "actions", "rtg", "lang", "timesteps", "mask"):
+            ctx[key][:, :, :-1] = ctx[key][:, :, 1:].copy()  # slide in place, as the evaluator does
+        ctx["states"][:, :, -1] = first if t == 0 else new_state()
+        ctx["lang"][:, :, -1] = rng.standard_normal((S, E, 8))
+        ctx["timesteps"][:, :, -1], ctx["mask"][:, :, -1] = t, True
+        ctx["actions"][:, :, -1] = rng.integers(0, 2, (S, E, 2))
+        cached = policy.logits(ctx)
+        full = _policy_fn(cfg)(params, ctx, policy.stats)
+        for a, b in zip(cached, full):
+            np.testing.assert_allclose(np.asarray(a), np.asarray(b), rtol=1e-4, atol=1e-5)
+    assert policy.calls == {"full": 1, "incremental": 5}
+    # a context that is not the last one slid by a step is encoded in full
+    ctx["states"] = new_state()[:, :, None].repeat(K, axis=2)
+    policy.logits(ctx)
+    assert policy.calls["full"] == 2
