@@ -399,29 +399,20 @@ class SyntheticEnv:
 
 def batched_rollout(policy, envs, steps: int, context_len: int, lang_dim: int, obs_text: bool) -> int:
     """``ltdt_jax.evaluate.evaluate``'s loop without the registry, the teacher and the metrics:
-    a right-aligned K-step context buffer and one policy call per step for all environments."""
-    B, K, D = len(envs), context_len, lang_dim
+    its K-step context buffer and one policy call per step for all environments."""
+    from ltdt_jax.evaluate import ContextBuffer
+
+    B, D = len(envs), lang_dim
     resets = [env.reset(seed=i) for i, env in enumerate(envs)]
     obs, infos = [o for o, _ in resets], [i for _, i in resets]
-    first = np.asarray(obs[0])
     A = len(policy.cfg.action_heads)
-    buf = {"states": np.zeros((B, K, *first.shape), first.dtype), "actions": np.zeros((B, K, A), np.int32),
-           "rtg": np.zeros((B, K), np.float32), "lang": np.zeros((B, K, D), np.float32),
-           "timesteps": np.zeros((B, K), np.int32), "mask": np.zeros((B, K), bool)}
-    if obs_text:
-        buf["obs_text"] = np.zeros((B, K, D), np.float32)
-    task = np.zeros((B, D), np.float32)
+    buffer = ContextBuffer(B, context_len, obs[0], D, A, obs_text=obs_text)
+    task, lang, text = np.zeros((B, D), np.float32), np.zeros((B, D), np.float32), np.zeros((B, D), np.float32)
     for t in range(steps):
-        if t > 0:
-            for arr in buf.values():
-                arr[:, :-1] = arr[:, 1:].copy()
-        buf["states"][:, -1] = np.stack([np.asarray(o) for o in obs])
-        buf["rtg"][:, -1], buf["timesteps"][:, -1], buf["mask"][:, -1] = 1.5, t, True
-        buf["actions"][:, -1] = 0
-        context = {k: v.reshape(1, B, *v.shape[1:]) for k, v in buf.items()}
-        context["task"] = task.reshape(1, B, D)
-        actions = np.asarray(policy(context, infos)).reshape(B, A)
-        buf["actions"][:, -1] = actions
+        buffer.push(np.stack([np.asarray(o) for o in obs]), np.full(B, 1.5, np.float32), lang, t,
+                    text if obs_text else None)
+        actions = np.asarray(policy(buffer.context(task), infos)).reshape(B, A)
+        buffer.record_actions(actions)
         for b, env in enumerate(envs):
             obs[b], _, _, _, infos[b] = env.step(actions[b] if A > 1 else int(actions[b, 0]))
     return B * steps
@@ -517,13 +508,14 @@ def section_seeds(s: Setup, table: Table):
     seeds = jnp.arange(S, dtype=jnp.int32)
     init = jax.jit(jax.vmap(lambda k: T.init_train_state(jax.random.key(k), s.model_cfg, train_cfg)))
     fns, compile_s = {}, {}
-    for mode in ("vmap", "sequence"):
+    modes = s.args.seed_modes
+    for mode in modes:
         fns[mode], compile_s[mode] = compile_timed(T.train_chunk_fn(s.model_cfg, train_cfg, n, mode), init(seeds),
                                                    s.data, s.stats, seeds)
     single_state = T.init_train_state(jax.random.key(0), s.model_cfg, train_cfg)
     single, compile_s["single"] = compile_timed(T.train_chunk_fn(s.model_cfg, train_cfg, n, "single"), single_state,
                                                 s.data, s.stats, seeds[0])
-    holder = {"vmap": init(seeds), "sequence": init(seeds),
+    holder = {**{mode: init(seeds) for mode in modes},
               "single": [T.init_train_state(jax.random.key(int(k)), s.model_cfg, train_cfg) for k in range(S)]}
 
     def stacked_run(mode):
@@ -535,11 +527,13 @@ def section_seeds(s: Setup, table: Table):
         for i in range(S):
             holder["single"][i], _ = block(single(holder["single"][i], s.data, s.stats, seeds[i]))
 
-    secs = alternate({"vmap": timed(stacked_run("vmap")), "sequence": timed(stacked_run("sequence")),
-                      "single": timed(sequential_run)}, s.args.reps)
+    secs = alternate({**{mode: timed(stacked_run(mode)) for mode in modes}, "single": timed(sequential_run)},
+                     s.args.reps)
     rate = {k: S * n / median(v) for k, v in secs.items()}
     auto = "sequence" if T.seeds_in_sequence() else "vmap"
     for mode, label in (("vmap", "vmap"), ("sequence", "lax.map")):
+        if mode not in modes:
+            continue
         row = table.add(s.preset, f"{S} seeds: one jit ({label}) vs {S} sequential runs", rate[mode], rate["single"],
                         "seed-steps/s", f"both ltdt_jax; compile {compile_s[mode]:.1f} s vs {compile_s['single']:.1f} s"
                         + ("; what train() uses here" if mode == auto else ""))
@@ -669,6 +663,8 @@ def parse(argv=None):
     p.add_argument("--e2e-steps", type=int, default=50)
     p.add_argument("--num-seeds", type=int, default=5)
     p.add_argument("--seed-steps", type=int, default=5, help="train steps per seed per repetition (seeds)")
+    p.add_argument("--seed-modes", default="vmap,sequence",
+                   help="ways of stacking seeds in one jit to time (seeds): vmap and/or sequence (lax.map)")
     p.add_argument("--memory-trajectories", type=int, default=0, help="0: the paper's largest dataset size")
     p.add_argument("--memory-steps", type=int, default=2)
     p.add_argument("--memory-timeout", type=float, default=1800)
@@ -698,6 +694,10 @@ def parse(argv=None):
     args.presets = [x for x in args.presets.split(",") if x]
     args.sections = [x for x in args.sections.split(",") if x]
     args.dtypes = [x for x in args.dtypes.split(",") if x]
+    args.seed_modes = [x for x in args.seed_modes.split(",") if x]
+    for x in args.seed_modes:
+        if x not in ("vmap", "sequence"):
+            p.error(f"--seed-modes: unknown mode {x!r}; choose vmap or sequence")
     for x in args.presets:
         if x not in PRESETS:
             p.error(f"--presets: unknown preset {x!r}; choose from {', '.join(PRESETS)}")

@@ -290,7 +290,7 @@ def train_step(model, optimizer, scheduler, batch, stats, train_cfg: TrainConfig
 
 
 def torch_stats(stats: Mapping[str, np.ndarray], device="cpu") -> dict[str, torch.Tensor]:
-    return {k: torch.as_tensor(np.asarray(v), device=device) for k, v in stats.items()}
+    return {k: torch.as_tensor(np.array(v), device=device) for k, v in stats.items()}
 
 
 def torch_batch(batch: Mapping[str, Any], device="cpu") -> dict[str, torch.Tensor]:

@@ -6,8 +6,8 @@ it was trained on (and, for RQ2, adapted with it too), beside the online-teacher
 """
 from __future__ import annotations
 
-from experiments.common import (LABELS, RQ1_SETTINGS, RQ2_SETTINGS, Context, UsageError, add_teacher_args, bar_figure,
-                                base_parser, check_common, episode_rows, main_guard, summary_row, write_results)
+from experiments.common import (LABELS, RQ1_SETTINGS, RQ2_SETTINGS, Context, Results, UsageError,
+                                add_teacher_args, bar_figure, base_parser, check_common, main_guard)
 from experiments.rq2 import adapted_agents
 
 
@@ -26,16 +26,14 @@ def parse(argv=None):
 def run(argv=None) -> dict:
     args = parse(argv)
     ctx = Context(args, "aligned")
-    rows, episodes = [], []
+    results = Results(ctx)
 
     def add(setting, agent, task_set):
         aligned = ctx.evaluation(agent, task_set, "none") if setting == "none" else \
             ctx.evaluation(agent, task_set, "aligned", {"setting": setting})
         online = ctx.evaluation(agent, task_set, args.teacher)
         for kind, evaluation in (("aligned", aligned), (args.teacher, online)):
-            label = {"setting": setting, "evaluation": kind}
-            rows.append(summary_row(label, evaluation))
-            episodes.extend(episode_rows(label, evaluation))
+            results.add({"setting": setting, "evaluation": kind}, evaluation)
 
     if args.rq == 1:
         num = args.trajectories or ctx.sizes.rq1_trajectories
@@ -52,15 +50,11 @@ def run(argv=None) -> dict:
                 ctx.evaluation(agent, "rq2_adapt", "aligned", {"setting": setting})
             online = ctx.evaluation(paper[(setting, args.shots)], "rq2_adapt", args.teacher)
             for kind, ev in (("aligned adapt & eval", evaluation), (args.teacher, online)):
-                label = {"setting": setting, "evaluation": kind}
-                rows.append(summary_row(label, ev))
-                episodes.extend(episode_rows(label, ev))
+                results.add({"setting": setting, "evaluation": kind}, ev)
     meta = {"env": args.env, "preset": args.preset, "rq": args.rq, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes, "teacher": args.teacher}
-    write_results(ctx.run_dir, "aligned", rows, episodes, meta,
-                  bar_figure(rows, lambda r: f"{LABELS[r['setting']]}\n({r['evaluation']})", "return", f"{args.env} RQ{args.rq}: aligned vs online evaluation"))
-    print((ctx.run_dir / "summary.md").read_text())
-    return {"run_dir": ctx.run_dir, "rows": rows}
+    return results.write(meta, bar_figure(results.rows, lambda r: f"{LABELS[r['setting']]}\n({r['evaluation']})",
+                                          "return", f"{args.env} RQ{args.rq}: aligned vs online evaluation"))
 
 
 def main(argv=None):

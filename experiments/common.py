@@ -422,6 +422,25 @@ class Context:
 # Results
 
 
+class Results:
+    """A command's results: one summary row per evaluated condition and its per-episode rows,
+    written together at the end (``write_results``)."""
+
+    def __init__(self, ctx: "Context"):
+        self.ctx, self.rows, self.episodes = ctx, [], []
+
+    def add(self, label: Mapping[str, Any], evaluation: Mapping) -> None:
+        self.rows.append(summary_row(label, evaluation))
+        self.episodes += episode_rows(label, evaluation)
+
+    def write(self, meta: Mapping, figure: Callable[[Path], None] | None = None) -> dict:
+        """Every results file, then the summary table on stdout; what ``run`` returns."""
+        ctx = self.ctx
+        write_results(ctx.run_dir, ctx.command, self.rows, self.episodes, meta, figure)
+        print((ctx.run_dir / "summary.md").read_text())
+        return {"run_dir": ctx.run_dir, "rows": self.rows}
+
+
 def write_results(run_dir: Path, command: str, rows: list[dict], episodes: list[dict], meta: Mapping,
                   figure: Callable[[Path], None] | None = None, metric: str = "return") -> None:
     """results.json / results.csv / episodes.csv / summary.md (+ figure.png), all atomically."""

@@ -6,8 +6,7 @@ no-language agent.
 """
 from __future__ import annotations
 
-from experiments.common import (Context, bar_figure, base_parser, check_common, episode_rows, main_guard,
-                                summary_row, write_results)
+from experiments.common import (Context, Results, bar_figure, base_parser, check_common, main_guard)
 
 
 def parse(argv=None):
@@ -24,20 +23,15 @@ def run(argv=None) -> dict:
     datasets = ctx.datasets("rq1", num, ["none", "pool_hf"])
     baseline = ctx.agent("rq1-none", datasets["none"])
     agent = ctx.agent("rq1-pool_hf", datasets["pool_hf"])
-    rows, episodes = [], []
+    results = Results(ctx)
     for name, agent_dir, teacher in (("No Language / empty", baseline, "empty"),
                                      ("Pool H+F / empty", agent, "empty"),
                                      ("Pool H+F / disturbed", agent, "disturbed")):
-        evaluation = ctx.evaluation(agent_dir, "rq1", teacher)
-        label = {"condition": name, "teacher": teacher}
-        rows.append(summary_row(label, evaluation))
-        episodes += episode_rows(label, evaluation)
+        results.add({"condition": name, "teacher": teacher}, ctx.evaluation(agent_dir, "rq1", teacher))
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes}
-    write_results(ctx.run_dir, "corrupted", rows, episodes, meta,
-                  bar_figure(rows, "condition", "return", f"{args.env}: empty and disturbed feedback"))
-    print((ctx.run_dir / "summary.md").read_text())
-    return {"run_dir": ctx.run_dir, "rows": rows}
+    return results.write(meta, bar_figure(results.rows, "condition", "return",
+                                          f"{args.env}: empty and disturbed feedback"))
 
 
 def main(argv=None):

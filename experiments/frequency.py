@@ -5,8 +5,8 @@ given with probability p at each step (silence otherwise), for p in 0, 0.2, ...,
 """
 from __future__ import annotations
 
-from experiments.common import (Context, UsageError, base_parser, check_common, episode_rows, line_figure,
-                                main_guard, summary_row, write_results)
+from experiments.common import (Context, Results, UsageError, base_parser, check_common, line_figure,
+                                main_guard)
 
 
 def parse(argv=None):
@@ -26,18 +26,13 @@ def run(argv=None) -> dict:
     ctx = Context(args, "frequency")
     num = args.trajectories or ctx.sizes.rq1_trajectories
     agent = ctx.agent(f"rq1-{args.setting}", ctx.datasets("rq1", num, [args.setting])[args.setting])
-    rows, episodes = [], []
+    results = Results(ctx)
     for q in args.probabilities:
-        evaluation = ctx.evaluation(agent, "rq1", "frequency", {"p": q})
-        label = {"setting": args.setting, "p": q}
-        rows.append(summary_row(label, evaluation))
-        episodes += episode_rows(label, evaluation)
+        results.add({"setting": args.setting, "p": q}, ctx.evaluation(agent, "rq1", "frequency", {"p": q}))
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes}
-    write_results(ctx.run_dir, "frequency", rows, episodes, meta, line_figure(
-        rows, "p", None, "return", f"{args.env}: feedback frequency", "probability of feedback at each step"))
-    print((ctx.run_dir / "summary.md").read_text())
-    return {"run_dir": ctx.run_dir, "rows": rows}
+    return results.write(meta, line_figure(results.rows, "p", None, "return", f"{args.env}: feedback frequency",
+                                           "probability of feedback at each step"))
 
 
 def main(argv=None):

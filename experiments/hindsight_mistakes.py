@@ -28,7 +28,6 @@ import numpy as np
 from envs.registry import KNOWN_ENVS
 from experiments.common import (EVAL_SEED_OFFSET, LABELS, Context, UsageError, base_parser, check_common, digest,
                                 main_guard, write_atomic, write_json)
-from experiments.teach import ContextBuffer
 
 SETTINGS = ("none", "template_h")
 MISTAKES = ("navigation", "pick_drop", "bin")  # envs.homegrid.behaviour.MISTAKE_KINDS
@@ -143,6 +142,8 @@ def probe_contexts(probes: Sequence[Probe], spec, encoder, teacher, context_len:
     """The policy's input at each probe's scoring step, [E, K, ...], built as the evaluator
     builds it (``ContextBuffer``), with the teacher speaking after every step; and the words of
     each probe's scoring step (the comment on the mistake)."""
+    from ltdt_jax.evaluate import ContextBuffer
+
     silence = ("", "")
     per_probe, last_words = [], []
     for probe in probes:

@@ -8,8 +8,8 @@ them with the same online teacher on held-out episode seeds.
 """
 from __future__ import annotations
 
-from experiments.common import (RQ1_SETTINGS, Context, UsageError, add_teacher_args, bar_figure, base_parser,
-                                check_common, episode_rows, main_guard, summary_row, write_results)
+from experiments.common import (RQ1_SETTINGS, Context, Results, UsageError, add_teacher_args, bar_figure,
+                                base_parser, check_common, main_guard)
 
 
 def parse(argv=None):
@@ -31,19 +31,14 @@ def run(argv=None) -> dict:
     ctx = Context(args, "rq1")
     num = args.trajectories or ctx.sizes.rq1_trajectories
     datasets = ctx.datasets("rq1", num, args.settings)
-    rows, episodes = [], []
+    results = Results(ctx)
     for setting in args.settings:
         agent = ctx.agent(f"rq1-{setting}", datasets[setting])
-        evaluation = ctx.evaluation(agent, "rq1", args.teacher)
-        label = {"setting": setting, "teacher": args.teacher}
-        rows.append(summary_row(label, evaluation))
-        episodes += episode_rows(label, evaluation)
+        results.add({"setting": setting, "teacher": args.teacher}, ctx.evaluation(agent, "rq1", args.teacher))
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes, "teacher": args.teacher}
-    write_results(ctx.run_dir, "rq1", rows, episodes, meta,
-                  bar_figure(rows, "setting", "return", f"RQ1 {args.env}: seen tasks ({args.teacher} teacher)"))
-    print((ctx.run_dir / "summary.md").read_text())
-    return {"run_dir": ctx.run_dir, "rows": rows}
+    return results.write(meta, bar_figure(results.rows, "setting", "return",
+                                          f"RQ1 {args.env}: seen tasks ({args.teacher} teacher)"))
 
 
 def main(argv=None):

@@ -8,8 +8,8 @@ evaluates them on the unseen task with the online teacher.
 """
 from __future__ import annotations
 
-from experiments.common import (ADAPT_SEED_OFFSET, RQ2_SETTINGS, Context, UsageError, add_teacher_args, base_parser,
-                                check_common, episode_rows, line_figure, main_guard, summary_row, write_results)
+from experiments.common import (ADAPT_SEED_OFFSET, RQ2_SETTINGS, Context, Results, UsageError,
+                                add_teacher_args, base_parser, check_common, line_figure, main_guard)
 
 
 def parse(argv=None):
@@ -48,20 +48,15 @@ def run(argv=None) -> dict:
     args = parse(argv)
     ctx = Context(args, "rq2")
     agents, num = adapted_agents(ctx, args.settings, args.shots, args.adapt_setting)
-    rows, episodes = [], []
+    results = Results(ctx)
     for (setting, n), agent in agents.items():
-        evaluation = ctx.evaluation(agent, "rq2_adapt", args.teacher)
-        label = {"setting": setting, "shots": n, "teacher": args.teacher}
-        rows.append(summary_row(label, evaluation))
-        episodes += episode_rows(label, evaluation)
+        results.add({"setting": setting, "shots": n, "teacher": args.teacher},
+                    ctx.evaluation(agent, "rq2_adapt", args.teacher))
     meta = {"env": args.env, "preset": args.preset, "pretrain_trajectories": num, "shots": args.shots,
             "seeds": list(ctx.seeds), "eval_episodes": ctx.eval_episodes, "teacher": args.teacher,
             "adapt_setting": args.adapt_setting}
-    figure = line_figure(rows, "shots", "setting", "return", f"RQ2 {args.env}: unseen task",
-                         "adaptation trajectories (shots)")
-    write_results(ctx.run_dir, "rq2", rows, episodes, meta, figure)
-    print((ctx.run_dir / "summary.md").read_text())
-    return {"run_dir": ctx.run_dir, "rows": rows}
+    return results.write(meta, line_figure(results.rows, "shots", "setting", "return", f"RQ2 {args.env}: unseen task",
+                                           "adaptation trajectories (shots)"))
 
 
 def main(argv=None):

@@ -12,7 +12,7 @@ action you may give guidance. An empty line is silence (the embedding of "", as 
     :help     show these commands
     :q        stop the episode (so does the end of the input)
 
-The context window is the evaluator's (``ContextBuffer`` below mirrors ``ltdt_jax.evaluate``): the
+The context window is the evaluator's (``ltdt_jax.evaluate.ContextBuffer``): the
 last K steps right-aligned, returns-to-go starting at the agent's target return and dropping by
 reward / return_scale, your sentences embedded by the same frozen encoder through its cache.
 """
@@ -30,83 +30,6 @@ from experiments.common import EVAL_ENV_KWARGS, EVAL_SEED_OFFSET, UsageError, ma
 
 COMMANDS = {":expert": "show the expert's next action as a hint", ":help": "show these commands",
             ":q": "stop the episode"}
-
-
-# ---------------------------------------------------------------------------------------------
-# The evaluator's context window, for one or many episodes that step together
-
-
-class ContextBuffer:
-    """The last K steps of B episodes, right-aligned and left-padded, as ``ltdt_jax.evaluate``
-    builds them: ``push`` a step (state, return-to-go, language, timestep) before the policy
-    call, ``record_actions`` after it. ``context`` gives the policy's input [S, E, K, ...].
-
-    Arrays (``self.arrays``): states [B, K, *state], actions [B, K, A], rtg [B, K],
-    lang [B, K, D], timesteps [B, K], mask [B, K] (False on padding), obs_text [B, K, D] if asked.
-    """
-
-    def __init__(self, num_envs: int, context_len: int, state_example: np.ndarray, lang_dim: int,
-                 num_heads: int, action_dtype=np.int32, obs_text: bool = False):
-        B, K = num_envs, context_len
-        state = np.asarray(state_example)
-        self.arrays = {
-            "states": np.zeros((B, K, *state.shape), state.dtype),
-            "actions": np.zeros((B, K, num_heads), action_dtype),
-            "rtg": np.zeros((B, K), np.float32),
-            "lang": np.zeros((B, K, lang_dim), np.float32),
-            "timesteps": np.zeros((B, K), np.int32),
-            "mask": np.zeros((B, K), bool),
-        }
-        if obs_text:
-            self.arrays["obs_text"] = np.zeros((B, K, lang_dim), np.float32)
-        self.num_pushed = 0
-
-    @classmethod
-    def for_spec(cls, spec, num_envs: int, context_len: int, state_example: np.ndarray, lang_dim: int):
-        # Every environment here has categorical heads; A = 1 is the evaluator's fallback too.
-        action_dtype = np.int32 if spec.action_heads else np.float32
-        return cls(num_envs, context_len, state_example, lang_dim, len(spec.action_heads) or 1, action_dtype,
-                   obs_text=spec.observation_text)
-
-    def push(self, states: np.ndarray, rtg: np.ndarray, lang: np.ndarray, timestep: int,
-             obs_text: np.ndarray | None = None) -> None:
-        """Append one step for all B episodes: states [B, *state], rtg [B], lang [B, D]; the action
-        slot is 0 until ``record_actions``."""
-        a = self.arrays
-        if self.num_pushed:
-            for arr in a.values():
-                arr[:, :-1] = arr[:, 1:].copy()
-        a["states"][:, -1] = states
-        a["rtg"][:, -1] = rtg
-        a["lang"][:, -1] = lang
-        a["timesteps"][:, -1] = timestep
-        a["mask"][:, -1] = True
-        a["actions"][:, -1] = 0
-        if "obs_text" in a:
-            if obs_text is None:
-                raise ValueError("this environment has text observations: pass obs_text [B, D] to push()")
-            a["obs_text"][:, -1] = obs_text
-        self.num_pushed += 1
-
-    def record_actions(self, actions: np.ndarray) -> None:
-        """The actions [B, A] the policy chose at the newest step."""
-        a = self.arrays["actions"]
-        a[:, -1] = np.asarray(actions).reshape(a.shape[0], a.shape[2])
-
-    def context(self, task: np.ndarray, num_agents: int = 1) -> dict[str, np.ndarray]:
-        """The policy's input: every array as [S, E, K, ...] (B = S * E, agent-major), task [S, E, D]."""
-        B = self.arrays["mask"].shape[0]
-        if B % num_agents:
-            raise ValueError(f"{B} episodes do not split into {num_agents} agents")
-        E = B // num_agents
-        out = {k: v.reshape(num_agents, E, *v.shape[1:]).copy() for k, v in self.arrays.items()}
-        out["task"] = np.asarray(task, np.float32).reshape(num_agents, E, -1)
-        return out
-
-
-def env_action(spec, action_row: np.ndarray):
-    """What ``env.step`` takes, from one row [A] of the policy's output (as the evaluator does)."""
-    return action_row if len(action_row) > 1 or not spec.action_heads else int(action_row[0])
 
 
 # ---------------------------------------------------------------------------------------------
@@ -209,6 +132,8 @@ def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) ->
     if stdin is sys.stdin and stdin.isatty():
         say("Loading the sentence encoder ...")
         _load_encoder_quietly(encoder)  # now, so that the first sentence typed gets an answer at once
+
+    from ltdt_jax.evaluate import ContextBuffer, env_action
 
     obs, info = env.reset(seed=args.seed)
     expert_length = info.get("expert_length")

@@ -155,6 +155,80 @@ class ExpertPolicy:
                          for i in infos])
 
 
+class ContextBuffer:
+    """The last K steps of B episodes, right-aligned and left-padded: the evaluator's context
+    window (``experiments.teach`` and ``hindsight_mistakes`` build theirs with it too). ``push``
+    a step (state, return-to-go, language, timestep) before the policy call, ``record_actions``
+    after it; ``context`` gives the policy's input [S, E, K, ...].
+
+    Arrays (``self.arrays``): states [B, K, *state], actions [B, K, A], rtg [B, K],
+    lang [B, K, D], timesteps [B, K], mask [B, K] (False on padding), obs_text [B, K, D] if asked.
+    """
+
+    def __init__(self, num_envs: int, context_len: int, state_example: np.ndarray, lang_dim: int,
+                 num_heads: int, action_dtype=np.int32, obs_text: bool = False):
+        B, K = num_envs, context_len
+        state = np.asarray(state_example)
+        self.arrays = {
+            "states": np.zeros((B, K, *state.shape), state.dtype),
+            "actions": np.zeros((B, K, num_heads), action_dtype),
+            "rtg": np.zeros((B, K), np.float32),
+            "lang": np.zeros((B, K, lang_dim), np.float32),
+            "timesteps": np.zeros((B, K), np.int32),
+            "mask": np.zeros((B, K), bool),
+        }
+        if obs_text:
+            self.arrays["obs_text"] = np.zeros((B, K, lang_dim), np.float32)
+        self.num_pushed = 0
+
+    @classmethod
+    def for_spec(cls, spec, num_envs: int, context_len: int, state_example: np.ndarray, lang_dim: int):
+        # Every environment here has categorical heads; a continuous one would take A = 1.
+        action_dtype = np.int32 if spec.action_heads else np.float32
+        return cls(num_envs, context_len, state_example, lang_dim, len(spec.action_heads) or 1, action_dtype,
+                   obs_text=spec.observation_text)
+
+    def push(self, states: np.ndarray, rtg: np.ndarray, lang: np.ndarray, timestep: int,
+             obs_text: np.ndarray | None = None) -> None:
+        """Append one step for all B episodes: states [B, *state], rtg [B], lang [B, D]; the action
+        slot is 0 until ``record_actions``."""
+        a = self.arrays
+        if self.num_pushed:
+            for arr in a.values():
+                arr[:, :-1] = arr[:, 1:].copy()
+        a["states"][:, -1] = states
+        a["rtg"][:, -1] = rtg
+        a["lang"][:, -1] = lang
+        a["timesteps"][:, -1] = timestep
+        a["mask"][:, -1] = True
+        a["actions"][:, -1] = 0
+        if "obs_text" in a:
+            if obs_text is None:
+                raise ValueError("this environment has text observations: pass obs_text [B, D] to push()")
+            a["obs_text"][:, -1] = obs_text
+        self.num_pushed += 1
+
+    def record_actions(self, actions: np.ndarray) -> None:
+        """The actions [B, A] the policy chose at the newest step."""
+        a = self.arrays["actions"]
+        a[:, -1] = np.asarray(actions).reshape(a.shape[0], a.shape[2])
+
+    def context(self, task: np.ndarray, num_agents: int = 1) -> dict[str, np.ndarray]:
+        """The policy's input: every array as [S, E, K, ...] (B = S * E, agent-major), task [S, E, D]."""
+        B = self.arrays["mask"].shape[0]
+        if B % num_agents:
+            raise ValueError(f"{B} episodes do not split into {num_agents} agents")
+        E = B // num_agents
+        out = {k: v.reshape(num_agents, E, *v.shape[1:]).copy() for k, v in self.arrays.items()}
+        out["task"] = np.asarray(task, np.float32).reshape(num_agents, E, -1)
+        return out
+
+
+def env_action(spec, action_row: np.ndarray):
+    """What ``env.step`` takes, from one row [A] of the policy's output (as the evaluator does)."""
+    return action_row if len(action_row) > 1 or not spec.action_heads else int(action_row[0])
+
+
 @dataclasses.dataclass
 class EvalReport:
     episodes: list[dict]  # one row per (agent, episode)
@@ -197,20 +271,9 @@ def evaluate(
     # label where it gives one, else the task description.
     configurations = [str(i.get("configuration", i["task"])) for i in infos]
 
-    first = np.asarray(obs[0])
     D = encoder.dim
     action_dtype = np.int32 if spec.action_heads else np.float32
-    A = len(spec.action_heads) or 1  # every environment here has categorical action heads
-    buf = {
-        "states": np.zeros((B, K, *first.shape), first.dtype),
-        "actions": np.zeros((B, K, A), action_dtype),
-        "rtg": np.zeros((B, K), np.float32),
-        "lang": np.zeros((B, K, D), np.float32),
-        "timesteps": np.zeros((B, K), np.int32),
-        "mask": np.zeros((B, K), bool),
-    }
-    if spec.observation_text:
-        buf["obs_text"] = np.zeros((B, K, D), np.float32)
+    buffer = ContextBuffer.for_spec(spec, B, K, obs[0], D)
     task = encoder.encode([i["task"] for i in infos])  # [B, D]
 
     active = np.ones(B, bool)
@@ -228,24 +291,13 @@ def evaluate(
 
         bar = tqdm(total=max_steps, desc=f"evaluate {env_name} ({S}x{E})", unit="step", dynamic_ncols=True)
     for t in range(max_steps):
-        if t > 0:
-            for arr in buf.values():
-                arr[:, :-1] = arr[:, 1:].copy()
-        buf["states"][:, -1] = np.stack([np.asarray(o) for o in obs])
-        buf["rtg"][:, -1] = rtg
-        buf["lang"][:, -1] = lang
-        buf["timesteps"][:, -1] = t
-        buf["mask"][:, -1] = True
-        buf["actions"][:, -1] = 0
-        if spec.observation_text:
-            buf["obs_text"][:, -1] = encoder.encode([str(i.get("observation_text", "")) for i in infos])
-        context = {k: v.reshape(S, E, *v.shape[1:]) for k, v in buf.items()}
-        context["task"] = task.reshape(S, E, D)
-        actions = np.asarray(policy(context, infos)).reshape(B, A).astype(action_dtype)
-        buf["actions"][:, -1] = actions
+        obs_text = (encoder.encode([str(i.get("observation_text", "")) for i in infos])
+                    if spec.observation_text else None)
+        buffer.push(np.stack([np.asarray(o) for o in obs]), rtg, lang, t, obs_text)
+        actions = np.asarray(policy(buffer.context(task, S), infos)).reshape(B, -1).astype(action_dtype)
+        buffer.record_actions(actions)
         for b in np.flatnonzero(active):
-            action = actions[b] if A > 1 or not spec.action_heads else int(actions[b, 0])
-            obs[b], reward, terminated, truncated, infos[b] = envs[b].step(action)
+            obs[b], reward, terminated, truncated, infos[b] = envs[b].step(env_action(spec, actions[b]))
             returns[b] += reward
             rtg[b] -= reward / return_scale
             lengths[b] += 1
