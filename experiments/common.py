@@ -75,8 +75,8 @@ SIZES: dict[tuple[str, str], Sizes] = {
                                  dict(_SMOKE_MODEL, state_encoder="linear"), _SMOKE_TRAIN),
     ("smoke", "metaworld"): Sizes(30, 30, 10, (0, 1), "tiny", 300, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
     ("smoke", "alfworld"): Sizes(12, 12, 6, (0, 1), "tiny", 200, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
-    # medium: the largest sizes whose rq1 + rq2 (5/10/20 shots) run in well under an hour per
-    # environment on a 2-core laptop CPU; used for the README's results table.
+    # medium: the largest sizes whose rq1 + rq2 (5/10/20 shots) ran for all four environments in
+    # about 2.5 hours on one core (ALFWorld, the slowest, 75 minutes); the README's results table.
     ("medium", "toy"): Sizes(1_000, 1_000, 50, (0, 1, 2), "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
     ("medium", "messenger"): Sizes(1_000, 1_000, 50, (0, 1, 2), "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
     ("medium", "homegrid"): Sizes(100, 500, 50, (0, 1, 2), "tiny", 1_500, 300,

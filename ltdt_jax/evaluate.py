@@ -272,8 +272,8 @@ def evaluate(
     configurations = [str(i.get("configuration", i["task"])) for i in infos]
 
     D = encoder.dim
-    action_dtype = np.int32 if spec.action_heads else np.float32
     buffer = ContextBuffer.for_spec(spec, B, K, obs[0], D)
+    action_dtype = buffer.arrays["actions"].dtype
     task = encoder.encode([i["task"] for i in infos])  # [B, D]
 
     active = np.ones(B, bool)

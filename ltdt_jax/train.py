@@ -212,8 +212,8 @@ def _train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: i
 def seeds_in_sequence() -> bool:
     """On CPU, seeds run one after another inside the jit: XLA:CPU executes a vmapped matrix
     product (a batched GEMM) or convolution (a grouped one) slower than the seeds in turn,
-    e.g. 5 seeds of the ALFWorld preset at 5.5 vmapped against 6.6 seed-steps/s in sequence on
-    one core (benchmarks/README.md). Accelerators vmap."""
+    e.g. 5 seeds of the ALFWorld preset at 6.12 seed-steps/s vmapped and 6.98 in sequence,
+    against 6.56 as 5 separate runs, on one core (benchmarks/README.md). Accelerators vmap."""
     return jax.default_backend() == "cpu"
 
 
@@ -281,11 +281,10 @@ def train(
     try:
         state = _initial_state(ckpt, model_cfg, train_cfg, seeds, init_params)
         step = int(np.asarray(state["step"])[0])
-        mesh = None
-        if parallel != "none":
-            from ltdt_jax import parallel as par
+        from ltdt_jax import parallel as par  # local import: parallel imports this module
 
-            mesh = par.make_mesh(parallel, len(seeds), train_cfg.batch_size)
+        mesh = None if parallel == "none" else par.make_mesh(parallel, len(seeds), train_cfg.batch_size)
+        if mesh is not None:
             state, data, stats, seed_array = par.place(mesh, state, data, stats, seed_array)
         chunk = train_cfg.steps_per_call
         save_every = max(chunk, math.ceil(train_cfg.checkpoint_every / chunk) * chunk)
@@ -297,11 +296,9 @@ def train(
         end = train_cfg.num_steps if stop_at is None else min(stop_at, train_cfg.num_steps)
         while step < end:
             n = min(chunk, end - step)
-            if mesh is None:
-                state, metrics = train_chunk_fn(model_cfg, train_cfg, n)(state, data, stats, seed_array)
-            else:
-                state, metrics = par.train_chunk_fn(model_cfg, train_cfg, n, mesh)(state, data, stats, seed_array)
-                metrics = par.fetch(metrics)
+            # Without a mesh this is train_chunk_fn itself; fetch gathers shards held by other processes.
+            state, metrics = par.train_chunk_fn(model_cfg, train_cfg, n, mesh)(state, data, stats, seed_array)
+            metrics = par.fetch(metrics)
             loss = np.asarray(metrics["loss"])  # [S, n]
             if not np.all(np.isfinite(loss)):
                 seed_idx, offset = map(int, np.argwhere(~np.isfinite(loss))[0])
