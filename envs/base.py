@@ -22,6 +22,9 @@ Optional ``info`` keys:
                         evaluator then picks the admissible row the action heads score highest.
     ``observation_text`` str: where ``EnvSpec.observation_text`` is set, the text observation;
                         the core embeds it and gives it to the model beside the state array.
+    ``executed_action`` (on step) the action the environment actually ran, where it can differ
+                        from the one given (MetaWorld's forced disturbances); the evaluator puts
+                        it in the agent's context and shows it to the teacher.
 Optional methods: ``render_text() -> str`` (a text picture of the state, for live teaching),
 ``action_text(action) -> str`` (an action in words).
 
@@ -90,6 +93,9 @@ class EnvSpec:
       tasks: named task sets: ``rq1`` (seen tasks), ``rq2_pretrain``, ``rq2_adapt`` (unseen task).
       action_description: the action space in words (for an LLM teacher's prompt).
       observation_text: the environment also gives a text observation (``info["observation_text"]``).
+      eval_tasks: the paper's evaluation protocol where it differs from the training task set:
+        training task set -> the task set its agents are evaluated on (MetaWorld: with the
+        paper's random disturbances forced over the agent's actions).
     """
 
     name: str
@@ -106,3 +112,9 @@ class EnvSpec:
     tasks: Mapping[str, TaskSet]
     action_description: str = ""
     observation_text: bool = False
+    eval_tasks: Mapping[str, str] = dataclasses.field(default_factory=dict)
+
+    def eval_task_set(self, task_set: str, disturbances: bool = True) -> str:
+        """The task set an agent of ``task_set`` is evaluated on: the paper's protocol, or the
+        training task set itself with ``disturbances=False``."""
+        return self.eval_tasks.get(task_set, task_set) if disturbances else task_set

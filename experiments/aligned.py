@@ -54,7 +54,7 @@ def run(argv=None) -> dict:
     meta = {"env": args.env, "preset": args.preset, "rq": args.rq, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes, "teacher": args.teacher}
     return results.write(meta, bar_figure(results.rows, lambda r: f"{LABELS[r['setting']]}\n({r['evaluation']})",
-                                          "return", f"{args.env} RQ{args.rq}: aligned vs online evaluation"))
+                                          "success", f"{args.env} RQ{args.rq}: aligned vs online evaluation"))
 
 
 def main(argv=None):

@@ -63,6 +63,7 @@ class Sizes:
 _SMOKE_MODEL = dict(embed_dim=64, n_layers=1, n_heads=1, context_len=4, dropout=0.1)
 _SMOKE_TRAIN = dict(batch_size=32, learning_rate=1e-3, warmup_steps=50, steps_per_call=100, checkpoint_every=200)
 _MEDIUM_MODEL = dict(embed_dim=96, n_layers=2, n_heads=2, context_len=6, dropout=0.1)
+_FIVE = (0, 1, 2, 3, 4)  # the paper's 5 runs
 _MEDIUM_TRAIN = dict(batch_size=32, learning_rate=1e-3, warmup_steps=150, steps_per_call=250, checkpoint_every=500)
 
 # Paper sizes (main text): RQ1 100 / 1,000 / 20,000 / 10,000 trajectories for HomeGrid / ALFWorld
@@ -75,19 +76,21 @@ SIZES: dict[tuple[str, str], Sizes] = {
                                  dict(_SMOKE_MODEL, state_encoder="linear"), _SMOKE_TRAIN),
     ("smoke", "metaworld"): Sizes(30, 30, 10, (0, 1), "tiny", 300, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
     ("smoke", "alfworld"): Sizes(12, 12, 6, (0, 1), "tiny", 200, 100, _SMOKE_MODEL, _SMOKE_TRAIN),
-    # medium: the largest sizes whose rq1 + rq2 (5/10/20 shots) ran for all four environments in
-    # about 2.5 hours on one core (ALFWorld, the slowest, 75 minutes); the README's results table.
-    ("medium", "toy"): Sizes(1_000, 1_000, 50, (0, 1, 2), "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
-    ("medium", "messenger"): Sizes(1_000, 1_000, 50, (0, 1, 2), "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
-    ("medium", "homegrid"): Sizes(100, 500, 50, (0, 1, 2), "tiny", 1_500, 300,
+    # medium: the model and data sizes whose rq1 + rq2 (5/10/20 shots) ran for all four
+    # environments in about 2.5 hours on one core (3 seeds x 20-50 episodes then), evaluated at
+    # the paper's protocol: 5 runs (seeds) x 100 evaluation episodes ("Evaluation is performed
+    # over 5 runs, with 100 random seeds for each run"); the README's results table.
+    ("medium", "toy"): Sizes(1_000, 1_000, 100, _FIVE, "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
+    ("medium", "messenger"): Sizes(1_000, 1_000, 100, _FIVE, "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
+    ("medium", "homegrid"): Sizes(100, 500, 100, _FIVE, "tiny", 1_500, 300,
                                   dict(_MEDIUM_MODEL, state_encoder="linear"), _MEDIUM_TRAIN),
-    ("medium", "metaworld"): Sizes(200, 200, 20, (0, 1, 2), "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
-    ("medium", "alfworld"): Sizes(60, 60, 20, (0, 1, 2), "tiny", 1_000, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
-    ("paper", "toy"): Sizes(2_000, 2_000, 100, (0, 1, 2, 3, 4), "tiny", 3_000, 1_000, dict(embed_dim=64)),
-    ("paper", "homegrid"): Sizes(100, 6_432, 100, (0, 1, 2, 3, 4), "homegrid"),
-    ("paper", "alfworld"): Sizes(1_000, 1_000, 100, (0, 1, 2, 3, 4), "alfworld"),
-    ("paper", "messenger"): Sizes(20_000, 20_000, 100, (0, 1, 2, 3, 4), "messenger"),
-    ("paper", "metaworld"): Sizes(10_000, 10_000, 100, (0, 1, 2, 3, 4), "metaworld"),
+    ("medium", "metaworld"): Sizes(200, 200, 100, _FIVE, "tiny", 1_500, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
+    ("medium", "alfworld"): Sizes(60, 60, 100, _FIVE, "tiny", 1_000, 300, _MEDIUM_MODEL, _MEDIUM_TRAIN),
+    ("paper", "toy"): Sizes(2_000, 2_000, 100, _FIVE, "tiny", 3_000, 1_000, dict(embed_dim=64)),
+    ("paper", "homegrid"): Sizes(100, 6_432, 100, _FIVE, "homegrid"),
+    ("paper", "alfworld"): Sizes(1_000, 1_000, 100, _FIVE, "alfworld"),
+    ("paper", "messenger"): Sizes(20_000, 20_000, 100, _FIVE, "messenger"),
+    ("paper", "metaworld"): Sizes(10_000, 10_000, 100, _FIVE, "metaworld"),
 }
 
 # Keyword arguments an environment needs at evaluation, beside its task set's (held-out games).
@@ -124,6 +127,14 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                    help="H+F as one joined sentence, or the mean of the two embeddings (official Messenger)")
     p.add_argument("--readout", default="language", choices=("language", "state"),
                    help="token that predicts the action: language (paper) or state (official code)")
+    p.add_argument("--train-silence", type=float, default=0.0, metavar="P",
+                   help="replace each training step's feedback by silence with probability P, at the same "
+                        "steps in every language setting (0: the paper's Algorithm 1, feedback at every step)")
+    p.add_argument("--pad-language", default="masked", choices=("masked", "silence"),
+                   help="a window's left padding: masked out (default) or attended as silent steps (the "
+                        "official Messenger/MetaWorld code, whose agents so see silence in every short window)")
+    p.add_argument("--no-disturbances", action="store_true",
+                   help="evaluate MetaWorld without the paper's random disturbances (the clean task)")
     p.add_argument("--workers", type=int, default=1, help="data-generation worker processes")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--parallel", default="none", choices=PARALLEL_MODES,
@@ -154,6 +165,8 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    if not 0.0 <= args.train_silence <= 1.0:
+        raise UsageError(f"--train-silence must be a probability in [0, 1], got {args.train_silence}")
     if args.pool is not None and not Path(args.pool).is_file():
         raise UsageError(f"--pool {args.pool} is not a file")
     if getattr(args, "coordinator", None):
@@ -252,14 +265,27 @@ class Context:
             self._encoder = SentenceEncoder(self.args.encoder, progress=self.progress)
         return self._encoder
 
+    def protocol(self) -> dict:
+        """How the agents were trained and evaluated, beside the sizes: every results file says it."""
+        a = self.args
+        evaluated = {t: self.spec.eval_task_set(t, not a.no_disturbances) for t in self.spec.eval_tasks}
+        return {"eval_task_sets": evaluated, "train_silence": a.train_silence, "pad_language": a.pad_language,
+                "readout": a.readout}
+
     def log(self, msg: str) -> None:
         print(f"[{self.command}] {msg}", file=sys.stderr, flush=True)
 
     # -- data ----------------------------------------------------------------------------------
+    def setting_dir(self, setting: str) -> str:
+        """A setting's dataset folder: ``--train-silence`` names its own, except for no language,
+        whose data silence leaves as it is (so its agent is shared)."""
+        p = self.args.train_silence
+        return setting if p == 0 or setting == "none" else f"{setting}-silence{p:g}"
+
     def datasets(self, task_set: str, num: int, settings: Sequence[str], seed_offset: int = 0) -> dict[str, Path]:
         """Datasets of ``num`` trajectories of ``task_set`` for each language setting (cached)."""
-        from ltdt_jax.data import load_dataset
-        from ltdt_jax.generate import write_language_datasets
+        from ltdt_jax.data import load_dataset, write_dataset
+        from ltdt_jax.generate import build_dataset
 
         env = self.args.env
         key_fields = {
@@ -269,22 +295,25 @@ class Context:
             "keep_successful": env in KEEP_SUCCESSFUL_ONLY,
         }
         root = self.data_root / f"{env}-{task_set}-n{num}-{digest(key_fields)}"
-        wanted = [s for s in settings if not (root / s / "meta.json").is_file()]
+        dirs = {s: self.setting_dir(s) for s in settings}
+        wanted = [s for s in settings if not (root / dirs[s] / "meta.json").is_file()]
         if wanted and self.other_process_writes():
             wanted = []
         if wanted:
             trajectories = self._trajectories(root, task_set, num, seed_offset)
             atlas = self.atlas()
             self.log(f"embedding language for {len(wanted)} setting(s) into {root}")
-            write_language_datasets(
-                trajectories, env, wanted, root, self.encoder, pool=self.pool, combine=self.args.combine,
-                atlas=atlas, extra_meta={"task_set": task_set, "generator": key_fields,
-                                         "kept_only_successful": env in KEEP_SUCCESSFUL_ONLY},
-            )
+            for s in wanted:
+                dataset = build_dataset(
+                    trajectories, env, s, self.encoder, pool=self.pool, combine=self.args.combine, atlas=atlas,
+                    train_silence=0.0 if s == "none" else self.args.train_silence,
+                    extra_meta={"task_set": task_set, "generator": key_fields,
+                                "kept_only_successful": env in KEEP_SUCCESSFUL_ONLY})
+                write_dataset(dataset, root / dirs[s], overwrite=True)
         self.sync_processes(f"datasets {root.name}")
         for s in settings:
-            load_dataset(root / s, verify_checksums=False)  # fail early on a damaged cache
-        return {s: root / s for s in settings}
+            load_dataset(root / dirs[s], verify_checksums=False)  # fail early on a damaged cache
+        return {s: root / dirs[s] for s in settings}
 
     # -- several processes (--coordinator): process 0 writes the datasets, the others wait -----
     def other_process_writes(self) -> bool:
@@ -330,7 +359,7 @@ class Context:
         from ltdt_jax.config import ADAPT_OVERRIDES, make_configs
 
         sizes, spec = self.sizes, self.spec
-        model_overrides = dict(sizes.model_overrides, readout=self.args.readout)
+        model_overrides = dict(sizes.model_overrides, readout=self.args.readout, pad_language=self.args.pad_language)
         if spec.name == "homegrid":
             model_overrides.setdefault("state_encoder", "tiles")
         if spec.observation_text:
@@ -397,6 +426,7 @@ class Context:
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
         options = dict(teacher_options or {})
+        task_set = self.spec.eval_task_set(task_set, disturbances=not self.args.no_disturbances)
         key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": options,
                       "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder})
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
@@ -436,6 +466,7 @@ class Results:
     def write(self, meta: Mapping, figure: Callable[[Path], None] | None = None) -> dict:
         """Every results file, then the summary table on stdout; what ``run`` returns."""
         ctx = self.ctx
+        meta = {**meta, **ctx.protocol()}
         write_results(ctx.run_dir, ctx.command, self.rows, self.episodes, meta, figure)
         print((ctx.run_dir / "summary.md").read_text())
         return {"run_dir": ctx.run_dir, "rows": self.rows}
@@ -474,6 +505,9 @@ def summary_row(label: Mapping[str, Any], evaluation: Mapping) -> dict:
         row[f"{metric}_ci95"] = s["ci95"]
     row["runs"] = evaluation["overall"]["return"]["n"]
     row["episodes_per_run"] = len(evaluation["episodes"]) // max(row["runs"], 1)
+    for metric in ("return", "success"):  # the error bar of a figure with fewer than 3 runs
+        values = np.array([e[metric] for e in evaluation["episodes"]], float)
+        row[f"{metric}_episode_se"] = float(values.std(ddof=1) / np.sqrt(len(values))) if len(values) > 1 else float("nan")
     return row
 
 
@@ -482,7 +516,7 @@ def episode_rows(label: Mapping[str, Any], evaluation: Mapping) -> list[dict]:
 
 
 def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str) -> str:
-    label_keys = [k for k in rows[0] if not any(k.endswith(s) for s in ("_mean", "_std", "_ci95"))
+    label_keys = [k for k in rows[0] if not any(k.endswith(s) for s in ("_mean", "_std", "_ci95", "_episode_se"))
                   and k not in ("runs", "episodes_per_run")] if rows else []
     lines = [f"# {command}: {meta.get('env', '')} ({meta.get('preset', '')})", ""]
     lines.append(" ".join(f"{k}={v}" for k, v in meta.items() if k not in ("env", "preset")))
@@ -505,8 +539,28 @@ def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str)
     return "\n".join(lines) + "\n"
 
 
+MIN_RUNS_FOR_CI = 3  # below this, a t-interval over runs is meaningless: figures show the episode SE
+
+
+def error_bars(rows: list[dict], metric: str) -> tuple[list[float], str]:
+    """Each row's error bar and the caption that says what it is: the 95% CI half-width over runs
+    (seeds), or with fewer than ``MIN_RUNS_FOR_CI`` runs the standard error over all episodes."""
+    runs = min((r["runs"] for r in rows), default=0)
+    if runs >= MIN_RUNS_FOR_CI:
+        errs, caption = [r[f"{metric}_ci95"] for r in rows], f"error bars: 95% CI over {runs} seeds"
+    else:
+        errs = [r.get(f"{metric}_episode_se", float("nan")) for r in rows]
+        caption = (f"error bars: standard error over episodes ({runs} seed{'s' if runs != 1 else ''}: "
+                   "too few for an interval over seeds)")
+    return [e if np.isfinite(e) else 0.0 for e in errs], caption
+
+
+def _axis_label(metric: str) -> str:
+    return {"success": "success rate", "return": "return"}.get(metric, metric.replace("_", " "))
+
+
 def bar_figure(rows: list[dict], label_key, metric: str, title: str):
-    """Bars with 95% error bars, one per row, in the style of the paper's figures.
+    """Bars with error bars (``error_bars``), one per row, in the style of the paper's figures.
 
     ``label_key`` names the row field that labels a bar, or is a function of the row."""
 
@@ -516,17 +570,20 @@ def bar_figure(rows: list[dict], label_key, metric: str, title: str):
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(1.3 * len(rows) + 2, 3.6))
+        fig, ax = plt.subplots(figsize=(1.3 * len(rows) + 2, 3.9))
         label = label_key if callable(label_key) else (lambda r: LABELS.get(r[label_key], str(r[label_key])))
         labels = [label(r) for r in rows]
         means = [r[f"{metric}_mean"] for r in rows]
-        errs = [r[f"{metric}_ci95"] if np.isfinite(r[f"{metric}_ci95"]) else 0 for r in rows]
+        errs, caption = error_bars(rows, metric)
         colors = plt.cm.viridis(np.linspace(0.15, 0.85, len(rows)))
         ax.bar(labels, means, yerr=errs, capsize=4, color=colors)
-        ax.set_ylabel(metric.replace("_", " "))
+        ax.set_ylabel(_axis_label(metric))
+        if metric == "success":
+            ax.set_ylim(0, 1.05)
         ax.set_title(title)
         ax.tick_params(axis="x", rotation=20)
-        fig.tight_layout()
+        fig.text(0.5, 0.01, caption, ha="center", va="bottom", fontsize=7)
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
         fig.savefig(path, format="png", dpi=120)
         plt.close(fig)
 
@@ -534,7 +591,8 @@ def bar_figure(rows: list[dict], label_key, metric: str, title: str):
 
 
 def line_figure(rows: list[dict], x_key: str, series_key: str | None, metric: str, title: str, xlabel: str):
-    """Lines with 95% error bars: ``metric`` against ``x_key``, one line per ``series_key`` value."""
+    """Lines with error bars (``error_bars``): ``metric`` against ``x_key``, one line per
+    ``series_key`` value."""
 
     def draw(path: Path) -> None:
         import matplotlib
@@ -542,19 +600,23 @@ def line_figure(rows: list[dict], x_key: str, series_key: str | None, metric: st
         matplotlib.use("Agg")
         import matplotlib.pyplot as plt
 
-        fig, ax = plt.subplots(figsize=(5, 3.6))
+        fig, ax = plt.subplots(figsize=(5, 3.9))
         series = dict.fromkeys(r[series_key] for r in rows) if series_key else [None]
+        caption = ""
         for name in series:
             mine = sorted((r for r in rows if series_key is None or r[series_key] == name), key=lambda r: r[x_key])
-            err = [r[f"{metric}_ci95"] if np.isfinite(r[f"{metric}_ci95"]) else 0 for r in mine]
+            err, caption = error_bars(mine, metric)
             ax.errorbar([r[x_key] for r in mine], [r[f"{metric}_mean"] for r in mine], yerr=err, marker="o",
                         capsize=3, label=None if name is None else LABELS.get(name, str(name)))
         ax.set_xlabel(xlabel)
-        ax.set_ylabel(metric.replace("_", " "))
+        ax.set_ylabel(_axis_label(metric))
+        if metric == "success":
+            ax.set_ylim(-0.02, 1.05)
         ax.set_title(title)
         if series_key:
             ax.legend(fontsize=8)
-        fig.tight_layout()
+        fig.text(0.5, 0.01, caption, ha="center", va="bottom", fontsize=7)
+        fig.tight_layout(rect=(0, 0.04, 1, 1))
         fig.savefig(path, format="png", dpi=120)
         plt.close(fig)
 

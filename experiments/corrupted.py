@@ -30,7 +30,7 @@ def run(argv=None) -> dict:
         results.add({"condition": name, "teacher": teacher}, ctx.evaluation(agent_dir, "rq1", teacher))
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes}
-    return results.write(meta, bar_figure(results.rows, "condition", "return",
+    return results.write(meta, bar_figure(results.rows, "condition", "success",
                                           f"{args.env}: empty and disturbed feedback"))
 
 

@@ -31,7 +31,7 @@ def run(argv=None) -> dict:
         results.add({"setting": args.setting, "p": q}, ctx.evaluation(agent, "rq1", "frequency", {"p": q}))
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes}
-    return results.write(meta, line_figure(results.rows, "p", None, "return", f"{args.env}: feedback frequency",
+    return results.write(meta, line_figure(results.rows, "p", None, "success", f"{args.env}: feedback frequency",
                                            "probability of feedback at each step"))
 
 

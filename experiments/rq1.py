@@ -37,7 +37,7 @@ def run(argv=None) -> dict:
         results.add({"setting": setting, "teacher": args.teacher}, ctx.evaluation(agent, "rq1", args.teacher))
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes, "teacher": args.teacher}
-    return results.write(meta, bar_figure(results.rows, "setting", "return",
+    return results.write(meta, bar_figure(results.rows, "setting", "success",
                                           f"RQ1 {args.env}: seen tasks ({args.teacher} teacher)"))
 
 

@@ -55,7 +55,7 @@ def run(argv=None) -> dict:
     meta = {"env": args.env, "preset": args.preset, "pretrain_trajectories": num, "shots": args.shots,
             "seeds": list(ctx.seeds), "eval_episodes": ctx.eval_episodes, "teacher": args.teacher,
             "adapt_setting": args.adapt_setting}
-    return results.write(meta, line_figure(results.rows, "shots", "setting", "return", f"RQ2 {args.env}: unseen task",
+    return results.write(meta, line_figure(results.rows, "shots", "setting", "success", f"RQ2 {args.env}: unseen task",
                                            "adaptation trajectories (shots)"))
 
 

@@ -46,6 +46,12 @@ class ModelConfig:
     loss: str = "ce"
     """``ce``: masked cross-entropy (the paper). ``bce_onehot``: BCE on one-hot targets (the
     official HomeGrid/ALFWorld code)."""
+    pad_language: str = "masked"
+    """``masked``: a window's left padding is masked out of attention (the Decision Transformer's
+    way, and the official HomeGrid/ALFWorld code's). ``silence``: padded steps are attended, with
+    the silence embedding as their language (the official Messenger/MetaWorld code, whose padding
+    is unmasked and whose language pad value is ``encode("")``), so every short window shows the
+    agent silence; the loss still leaves padded steps out."""
     compute_dtype: str = "float32"
     """dtype of the matrix products (``bfloat16`` for mixed precision); parameters stay fp32."""
 
@@ -56,6 +62,7 @@ class ModelConfig:
             "readout": ("language", "state"),
             "loss": ("ce", "bce_onehot"),
             "compute_dtype": ("float32", "bfloat16"),
+            "pad_language": ("masked", "silence"),
         }
         for field, allowed in checks.items():
             if getattr(self, field) not in allowed:

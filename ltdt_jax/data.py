@@ -268,9 +268,12 @@ def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None) -> Mapping[str
     """The ``stats`` the model reads: state mean/std, or, for tile views rendered through a
     sprite ``atlas``, the per-pixel image statistics and the atlas itself."""
     if atlas is None:
-        return {"mean": dataset.state_mean, "std": dataset.state_std}
-    if dataset.image_mean is not None:
-        mean, std = dataset.image_mean, dataset.image_std
+        stats = {"mean": dataset.state_mean, "std": dataset.state_std}
+    elif dataset.image_mean is not None:
+        stats = {"mean": dataset.image_mean, "std": dataset.image_std, "atlas": atlas}
     else:
         mean, std = tile_image_stats(dataset.states, dataset.valid, atlas)
-    return {"mean": mean, "std": std, "atlas": atlas}
+        stats = {"mean": mean, "std": std, "atlas": atlas}
+    if "silence_id" in dataset.meta:  # the silence embedding, for ModelConfig.pad_language="silence"
+        stats["empty_lang"] = dataset.lang_table[int(dataset.meta["silence_id"])]
+    return stats

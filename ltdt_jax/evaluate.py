@@ -295,15 +295,19 @@ def evaluate(
                     if spec.observation_text else None)
         buffer.push(np.stack([np.asarray(o) for o in obs]), rtg, lang, t, obs_text)
         actions = np.asarray(policy(buffer.context(task, S), infos)).reshape(B, -1).astype(action_dtype)
-        buffer.record_actions(actions)
         for b in np.flatnonzero(active):
             obs[b], reward, terminated, truncated, infos[b] = envs[b].step(env_action(spec, actions[b]))
+            if "executed_action" in infos[b]:
+                # The environment overrode the action (MetaWorld's disturbances): the context and
+                # the teacher see what happened, as the training data records the behaviour's action.
+                actions[b] = np.asarray(infos[b]["executed_action"]).reshape(-1)
             returns[b] += reward
             rtg[b] -= reward / return_scale
             lengths[b] += 1
             success[b] |= bool(infos[b].get("success", False))
             if terminated or truncated:
                 active[b] = False
+        buffer.record_actions(actions)
         if bar is not None:
             bar.update(1)
             bar.set_postfix(active=int(active.sum()))

@@ -155,9 +155,22 @@ def collect(
     return out
 
 
+SILENCE = ("", "")  # a step's (hindsight, foresight) texts when nothing is said
+
+
 def language_rng(seed: int, trajectory_seed: int, setting: str) -> np.random.Generator:
     """Paraphrase sampling stream of one trajectory under one setting: reproducible, independent."""
     return np.random.default_rng([seed, trajectory_seed, SETTINGS.index(setting), 104729])
+
+
+def silenced_steps(seed: int, trajectory_seed: int, length: int, p: float) -> np.ndarray:
+    """Which steps of a trajectory lose their feedback under ``train_silence=p``: [length] bool.
+
+    The stream depends on neither the setting nor the pool, so every language setting is silenced
+    at the same steps."""
+    if p <= 0:
+        return np.zeros(length, bool)
+    return np.random.default_rng([seed, trajectory_seed, 15485863]).random(length) < p
 
 
 def build_dataset(
@@ -171,17 +184,22 @@ def build_dataset(
     combine: str = "join",
     atlas: np.ndarray | None = None,
     extra_meta: Mapping[str, Any] | None = None,
+    train_silence: float = 0.0,
 ) -> Dataset:
     """Realise one language setting for the trajectories and pack them as a ``Dataset``.
 
     Sentences come from the pool's train split only. ``combine`` is ``join`` (H and F as one
     sentence, the default) or ``mean`` (the average of the two embeddings, the official
-    Messenger code's way).
+    Messenger code's way). ``train_silence``: each step's feedback is replaced by silence with
+    this probability (``silenced_steps``; 0, the default, is the paper's Algorithm 1, feedback at
+    every step), so that an agent meets in training the silence an online teacher keeps.
     """
     spec = get_spec(env_name)
     pool = pool or load_pool(spec.pool_path)
     if not trajectories:
         raise ValueError("no trajectories to build a dataset from")
+    if not 0.0 <= train_silence <= 1.0:
+        raise ValueError(f"train_silence={train_silence!r} must be a probability in [0, 1]")
     N, T = len(trajectories), max(t.length for t in trajectories)
     first = trajectories[0]
     states = np.zeros((N, T, *first.states.shape[1:]), first.states.dtype)
@@ -190,16 +208,21 @@ def build_dataset(
     valid = np.zeros((N, T), bool)
     step_parts: list[tuple[str, str]] = []
     obs_texts: list[str] = []
+    silenced = 0
     for i, traj in enumerate(trajectories):
         L = traj.length
         states[i, :L], actions[i, :L], rewards[i, :L], valid[i, :L] = traj.states, traj.actions, traj.rewards, True
         rng = language_rng(seed, traj.seed, setting)
-        step_parts.extend(realise(pool, h, f, setting, rng, split="train") for h, f in zip(traj.hindsight, traj.foresight))
+        parts = [realise(pool, h, f, setting, rng, split="train") for h, f in zip(traj.hindsight, traj.foresight)]
+        silent = silenced_steps(seed, traj.seed, L, train_silence)
+        step_parts.extend(SILENCE if quiet else p for p, quiet in zip(parts, silent))
+        silenced += int(silent.sum())
         if traj.obs_texts is not None:
             obs_texts.extend(traj.obs_texts)
 
-    # Each distinct sentence is embedded and stored once; steps refer to it by id.
-    unique_parts = list(dict.fromkeys(step_parts))
+    # Each distinct sentence is embedded and stored once; steps refer to it by id. Silence is
+    # always row 0 (``meta["silence_id"]``), for ModelConfig.pad_language="silence".
+    unique_parts = list(dict.fromkeys([SILENCE, *step_parts]))
     texts_for_obs = list(dict.fromkeys(obs_texts))
     lang_table = encoder.encode_parts(unique_parts, combine=combine)
     sentences = [" ".join(p for p in parts if p) for parts in unique_parts]
@@ -232,6 +255,9 @@ def build_dataset(
         "pool": pool.path,
         "pool_split": "train",
         "language_seed": seed,
+        "silence_id": 0,
+        "train_silence": float(train_silence),
+        "silenced_step_fraction": float(silenced / valid.sum()),
         "trajectory_seeds": [t.seed for t in trajectories],
         "expert_lengths": [t.expert_length for t in trajectories],
         "success_rate": float(np.mean([t.success for t in trajectories])),

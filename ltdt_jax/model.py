@@ -163,7 +163,13 @@ class LTDT(nn.Module):
             state = StateEncoder(cfg, name="state")(batch["states"], stats)
         if cfg.obs_text:
             state = state + Dense2D(H, dtype=dtype, name="obs_text")(batch["obs_text"])
-        lang = Dense2D(H, dtype=dtype, name="lang")(batch["lang"])
+        lang_in = batch["lang"]
+        if cfg.pad_language == "silence":
+            if "empty_lang" not in stats:
+                raise ValueError("pad_language='silence' needs stats['empty_lang'], the silence embedding; "
+                                 "regenerate the dataset (datasets now store it as lang_table row meta['silence_id'])")
+            lang_in = jnp.where(batch["mask"][..., None], lang_in, jnp.asarray(stats["empty_lang"], lang_in.dtype))
+        lang = Dense2D(H, dtype=dtype, name="lang")(lang_in)
         if cfg.action_heads:
             # One embedding table per head, summed: the same as a Linear layer on concatenated
             # one-hots. Padding ids (< 0) are clipped; padded tokens are masked out anyway.
@@ -180,8 +186,10 @@ class LTDT(nn.Module):
         x = nn.LayerNorm(name="ln_embed")(x)
         x = nn.Dropout(cfg.dropout)(x, deterministic=not train)
 
-        # A token may attend to earlier tokens that are not padding; the task token always.
-        valid = jnp.concatenate([jnp.ones((B, 1), bool), jnp.repeat(batch["mask"], 4, axis=1)], axis=1)
+        # A token may attend to earlier tokens that are not padding (with pad_language="silence",
+        # padding too, as silent steps); the task token always.
+        real = batch["mask"] if cfg.pad_language == "masked" else jnp.ones_like(batch["mask"])
+        valid = jnp.concatenate([jnp.ones((B, 1), bool), jnp.repeat(real, 4, axis=1)], axis=1)
         causal = jnp.tril(jnp.ones((4 * K + 1, 4 * K + 1), bool))
         attend = causal[None] & valid[:, None, :]  # [B, T, T]
         for i in range(cfg.n_layers):
@@ -256,6 +264,8 @@ def dummy_inputs(cfg: ModelConfig, batch_size: int = 1, num_tiles: int = 2, tile
                  "atlas": jnp.zeros((num_tiles, tile_px, tile_px, 3), jnp.uint8)}
     else:
         stats = {"mean": jnp.zeros(cfg.state_shape), "std": jnp.ones(cfg.state_shape)}
+    if cfg.pad_language == "silence":
+        stats["empty_lang"] = jnp.zeros((D,))
     return batch, stats
 
 

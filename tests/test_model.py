@@ -1,4 +1,6 @@
 """Behaviour of the LTDT network: causality, padding, readout position, heads, overfitting."""
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -179,3 +181,38 @@ def test_bad_config_is_refused_with_a_reason():
         ModelConfig(state_shape=(3,), action_heads=(4,), embed_dim=30, n_heads=4)
     with pytest.raises(ValueError, match="unknown preset"):
         make_configs("nope", state_shape=(3,), action_heads=(4,), lang_dim=8, max_timestep=10)
+
+
+def test_silence_padding_attends_padded_steps_as_silence():
+    """pad_language="silence" (the official Messenger/MetaWorld code): padded steps are attended,
+    with the silence embedding as their language whatever the batch holds there."""
+    cfg, params = make(pad_language="silence")
+    batch, stats = random_batch(cfg)
+    mask = np.ones((2, cfg.context_len), bool)
+    mask[0, :2] = False
+    batch["mask"] = jnp.asarray(mask)
+    stats = dict(stats, empty_lang=jnp.asarray(np.random.default_rng(3).normal(size=cfg.lang_dim), jnp.float32))
+    base = logits(cfg, params, batch, stats)
+    # the language the batch carries at padding is replaced by the silence embedding ...
+    noisy = dict(batch)
+    lang = np.array(batch["lang"])
+    lang[~mask] = 10.0
+    noisy["lang"] = jnp.asarray(lang)
+    np.testing.assert_allclose(logits(cfg, params, noisy, stats)[mask], base[mask], rtol=1e-5, atol=1e-6)
+    # ... which the real steps attend to: another silence embedding changes their outputs,
+    other = dict(stats, empty_lang=stats["empty_lang"] + 1.0)
+    assert not np.allclose(logits(cfg, params, batch, other)[0, 2:], base[0, 2:], atol=1e-4)
+    # while a masked model of the same weights does not look at padding at all
+    masked_cfg = dataclasses.replace(cfg, pad_language="masked")
+    np.testing.assert_allclose(logits(masked_cfg, params, batch, stats)[0, 2:],
+                               logits(masked_cfg, params, batch, other)[0, 2:], rtol=1e-5, atol=1e-6)
+    # an unpadded row is the same either way
+    np.testing.assert_allclose(logits(masked_cfg, params, batch, stats)[1], base[1], rtol=1e-5, atol=1e-6)
+
+
+def test_silence_padding_needs_the_silence_embedding():
+    cfg, params = make(pad_language="silence")
+    batch, stats = random_batch(cfg)
+    stats = {k: v for k, v in stats.items() if k != "empty_lang"}
+    with pytest.raises(ValueError, match="empty_lang"):
+        logits(cfg, params, batch, stats)

@@ -64,7 +64,8 @@ def make_spec(task: str = "assembly", full_obs: bool = False, reward: str = "spa
         "rq1": pretrain,
         "rq2_pretrain": pretrain,
         "rq2_adapt": adapt,
-        # Evaluation with random disturbances forced over the agent's actions (an option).
+        # Evaluation with random disturbances forced over the agent's actions: the paper's
+        # protocol ("we introduce random disturbances at random steps"), used by ``eval_tasks``.
         "rq1_disturbed": TaskSet("assembly", {"task": "assembly", "disturbances": True, **common}),
         "rq2_adapt_disturbed": TaskSet("hammer", {"task": "hammer", "disturbances": True, **common}),
     }
@@ -82,6 +83,9 @@ def make_spec(task: str = "assembly", full_obs: bool = False, reward: str = "spa
         target_return=target_return,
         tasks=task_sets,
         action_description=ACTION_DESCRIPTION,
+        # Paper, Appendix (MetaWorld): evaluation with random disturbances at random steps, which the
+        # official evaluator forces over the model's actions (env_rules C.4); --no-disturbances: clean.
+        eval_tasks={"rq1": "rq1_disturbed", "rq2_pretrain": "rq1_disturbed", "rq2_adapt": "rq2_adapt_disturbed"},
     )
 
 
