@@ -136,6 +136,9 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--no-disturbances", action="store_true",
                    help="evaluate MetaWorld without the paper's random disturbances (the clean task)")
     p.add_argument("--workers", type=int, default=1, help="data-generation worker processes")
+    p.add_argument("--eval-max-envs", type=int, default=128,
+                   help="environments alive at once during evaluation (the episodes run in chunks; results "
+                        "do not depend on it; 500 MetaWorld simulators take about 12 GB)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--parallel", default="none", choices=PARALLEL_MODES,
                    help="training over every device (of every process): seeds spread over devices, the batch "
@@ -161,7 +164,7 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
         raise UsageError(f"unknown environment {args.env!r} for this command; choose one of: {', '.join(envs)}")
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of: {', '.join(PRESETS)}")
-    for name in ("trajectories", "train_steps", "eval_episodes", "workers"):
+    for name in ("trajectories", "train_steps", "eval_episodes", "workers", "eval_max_envs"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
@@ -440,6 +443,7 @@ class Context:
             teacher=self.teacher(teacher, **options), env_kwargs=env_kwargs,
             target_return=train_cfg.target_return, return_scale=train_cfg.return_scale,
             context_len=model_cfg.context_len, combine=self.args.combine, progress=self.progress,
+            max_envs=self.args.eval_max_envs,
         )
         result = {"agent": agent_dir.name, "teacher": teacher, "teacher_options": options, "task_set": task_set,
                   "episodes": report.episodes, "per_agent": report.per_agent, "overall": report.overall,
@@ -525,18 +529,32 @@ def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str)
     lines.append("| " + " | ".join(head) + " |")
     lines.append("|" + "---|" * len(head))
 
+    few_runs = bool(rows) and min(r["runs"] for r in rows) < MIN_RUNS_FOR_CI
+
     def cell(row, m):
-        ci = row.get(f"{m}_ci95")
-        ci_text = "" if ci is None or not np.isfinite(ci) else f" ± {ci:.3f}"
-        return f"{row[f'{m}_mean']:.3f}{ci_text}"
+        err = row.get(f"{m}_episode_se" if few_runs else f"{m}_ci95")
+        err_text = "" if err is None or not np.isfinite(err) else f" ± {err:.3f}"
+        return f"{row[f'{m}_mean']:.3f}{err_text}"
 
     for row in rows:
         lines.append("| " + " | ".join([str(row[k]) for k in label_keys] + [
             cell(row, "return"), cell(row, "success"), cell(row, "path_weighted_return"),
             f"{row['runs']} x {row['episodes_per_run']}"]) + " |")
     lines.append("")
-    lines.append("Mean over runs (seeds); ± is the 95% confidence half-width over runs.")
+    if few_runs:
+        lines.append("Mean over runs (seeds); ± is the standard error over all episodes (fewer than "
+                     f"{MIN_RUNS_FOR_CI} runs: a confidence interval over runs would be meaningless).")
+    else:
+        lines.append("Mean over runs (seeds); ± is the 95% confidence half-width over runs.")
+    if meta.get("preset") == "smoke":
+        lines += ["", SMOKE_NOTES.get(meta.get("env"), SMOKE_PLUMBING)]
     return "\n".join(lines) + "\n"
+
+
+SMOKE_PLUMBING = ("This is the smoke preset, a plumbing check: at its sizes the ordering of the settings is noise "
+                  "and this table supports no conclusion; `--preset medium` gives the README's results.")
+# Environments whose smoke rq1 was measured to rank pool H+F above no language, as medium does.
+SMOKE_NOTES: dict[str, str] = {}
 
 
 MIN_RUNS_FOR_CI = 3  # below this, a t-interval over runs is meaningless: figures show the episode SE

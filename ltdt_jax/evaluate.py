@@ -255,14 +255,51 @@ def evaluate(
     combine: str = "join",
     teacher_seed: int = 0,
     progress: bool = True,
+    max_envs: int | None = None,
 ) -> EvalReport:
-    """Run every agent of ``policy`` on every episode seed; all environments step together."""
+    """Run every agent of ``policy`` on every episode seed; the environments step together.
+
+    Agent s's episode e runs in slot b = s * E + e. ``max_envs`` bounds how many environments
+    exist at once (500 MetaWorld simulators take about 12 GB): the episodes then run in chunks,
+    each with every agent, and the teacher's random stream of a slot is the same whatever the
+    chunking, so the results do not depend on ``max_envs``.
+    """
     spec = get_spec(env_name)
-    S, E, K = policy.num_agents, len(episode_seeds), context_len
-    B = S * E
+    S, E = policy.num_agents, len(episode_seeds)
     max_steps = max_steps or spec.max_episode_steps
+    per_chunk = E if max_envs is None else max(1, min(E, int(max_envs) // S))
+    if teacher is not None and per_chunk == E:
+        teacher.reset(S * E, teacher_seed)
+    rows: dict[int, dict] = {}
+    for first in range(0, E, per_chunk):
+        chunk = range(first, min(E, first + per_chunk))
+        slots = [s * E + e for s in range(S) for e in chunk]
+        if teacher is not None and per_chunk < E:
+            teacher.reset(len(slots), teacher_seed, slots=slots)
+        label = f"evaluate {env_name} ({S}x{E})" + (f" episodes {chunk.start}-{chunk.stop - 1}" if per_chunk < E else "")
+        done = _run_slots(spec, policy, [int(episode_seeds[e]) for e in chunk], encoder, teacher, env_kwargs,
+                          target_return, return_scale, context_len, max_steps, combine, progress, label)
+        rows.update(zip(slots, done))
+    episodes = [{"agent": b // E, **rows[b]} for b in range(S * E)]
+    per_agent = []
+    for s in range(S):
+        mine = episodes[s * E:(s + 1) * E]
+        # An episode whose expert length is unknown has no path-weighted return; it is left out.
+        per_agent.append({"agent": s, **{m: float(np.nanmean([r[m] for r in mine])) if any(
+            np.isfinite(r[m]) for r in mine) else float("nan") for m in METRICS}})
+    overall = {m: summarise([a[m] for a in per_agent]) for m in METRICS}
+    teacher_stats = dict(getattr(teacher, "stats", {}) or {})
+    return EvalReport(episodes, per_agent, overall, teacher_stats)
+
+
+def _run_slots(spec, policy, chunk_seeds: Sequence[int], encoder, teacher, env_kwargs, target_return: float,
+               return_scale: float, context_len: int, max_steps: int, combine: str, progress: bool,
+               label: str) -> list[dict]:
+    """Every agent on each of ``chunk_seeds`` (slot b = s * E_chunk + e): one row per slot."""
+    S, E, K = policy.num_agents, len(chunk_seeds), context_len
+    B = S * E
     envs = [spec.make_env(**dict(env_kwargs or {})) for _ in range(B)]
-    seeds = [int(episode_seeds[b % E]) for b in range(B)]  # agent s, episode e -> b = s * E + e
+    seeds = [int(chunk_seeds[b % E]) for b in range(B)]
     resets = [env.reset(seed=seed) for env, seed in zip(envs, seeds)]
     obs = [o for o, _ in resets]
     infos = [i for _, i in resets]
@@ -277,8 +314,6 @@ def evaluate(
     task = encoder.encode([i["task"] for i in infos])  # [B, D]
 
     active = np.ones(B, bool)
-    if teacher is not None:
-        teacher.reset(B, teacher_seed)
     lang = _language(teacher, encoder, infos, None, active, combine)
     rtg = np.full(B, target_return / return_scale, np.float32)
     returns = np.zeros(B)
@@ -289,7 +324,7 @@ def evaluate(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=max_steps, desc=f"evaluate {env_name} ({S}x{E})", unit="step", dynamic_ncols=True)
+        bar = tqdm(total=max_steps, desc=label, unit="step", dynamic_ncols=True)
     for t in range(max_steps):
         obs_text = (encoder.encode([str(i.get("observation_text", "")) for i in infos])
                     if spec.observation_text else None)
@@ -324,19 +359,11 @@ def evaluate(
     for b in range(B):
         L_star = expert_lengths[b]
         pw = returns[b] * L_star / max(lengths[b], L_star) if L_star else float("nan")
-        episodes.append({"agent": b // E, "episode_seed": seeds[b], "configuration": configurations[b],
+        episodes.append({"episode_seed": seeds[b], "configuration": configurations[b],
                          "return": float(returns[b]),
                          "success": float(success[b]), "length": int(lengths[b]),
                          "expert_length": L_star, "path_weighted_return": float(pw)})
-    per_agent = []
-    for s in range(S):
-        rows = episodes[s * E:(s + 1) * E]
-        # An episode whose expert length is unknown has no path-weighted return; it is left out.
-        per_agent.append({"agent": s, **{m: float(np.nanmean([r[m] for r in rows])) if any(
-            np.isfinite(r[m]) for r in rows) else float("nan") for m in METRICS}})
-    overall = {m: summarise([a[m] for a in per_agent]) for m in METRICS}
-    teacher_stats = dict(getattr(teacher, "stats", {}) or {})
-    return EvalReport(episodes, per_agent, overall, teacher_stats)
+    return episodes
 
 
 def _language(teacher, encoder, infos, last_actions, active, combine) -> np.ndarray:

@@ -60,7 +60,7 @@ class Teacher(Protocol):
     ``stats`` dict of counts for the evaluation report.
     """
 
-    def reset(self, num_envs: int, seed: int) -> None: ...
+    def reset(self, num_envs: int, seed: int, slots: Sequence[int] | None = None) -> None: ...
 
     def __call__(
         self, infos: Sequence[Mapping], last_actions: Sequence | None, active: np.ndarray
@@ -95,12 +95,18 @@ class _BatchTeacher:
         self.rngs: list[np.random.Generator] = []
         self.stats: dict[str, int] = {"steps": 0, "spoke": 0}
 
-    def reset(self, num_envs: int, seed: int) -> None:
+    def reset(self, num_envs: int, seed: int, slots: Sequence[int] | None = None) -> None:
+        """A new batch of ``num_envs`` episodes. Env i draws from the random stream of slot
+        ``slots[i]`` (default i), the slot-th child of ``SeedSequence(seed)``, so an evaluation
+        run in chunks of slots speaks as one run over all of them."""
         if int(num_envs) < 0:
             raise ValueError(f"num_envs must be >= 0, got {num_envs}")
         self.num_envs = int(num_envs)
-        children = np.random.SeedSequence(int(seed)).spawn(self.num_envs)
-        self.rngs = [np.random.default_rng(child) for child in children]
+        slots = range(self.num_envs) if slots is None else list(slots)
+        if len(slots) != self.num_envs:
+            raise ValueError(f"got {len(slots)} slots for {self.num_envs} envs; pass one per env")
+        # SeedSequence(seed).spawn(n)[k] is SeedSequence(seed, spawn_key=(k,)).
+        self.rngs = [np.random.default_rng(np.random.SeedSequence(int(seed), spawn_key=(int(k),))) for k in slots]
 
     def __call__(self, infos, last_actions, active) -> list[tuple[str, str]]:
         active = _check_batch(infos, last_actions, active, self.num_envs)
@@ -296,8 +302,8 @@ class SimulatedHumanTeacher(_BatchTeacher):
             self.stats[f"{case}_steps"] = 0
             self.stats[f"{case}_spoke"] = 0
 
-    def reset(self, num_envs: int, seed: int) -> None:
-        super().reset(num_envs, seed)
+    def reset(self, num_envs: int, seed: int, slots: Sequence[int] | None = None) -> None:
+        super().reset(num_envs, seed, slots)
         self.previous_expert = [None] * self.num_envs
 
     def speak(self, i, info, last_action):
@@ -487,8 +493,8 @@ class LLMTeacher(_BatchTeacher):
 
     # -- prompts and requests -----------------------------------------------------------------
 
-    def reset(self, num_envs: int, seed: int) -> None:
-        super().reset(num_envs, seed)
+    def reset(self, num_envs: int, seed: int, slots: Sequence[int] | None = None) -> None:
+        super().reset(num_envs, seed, slots)
         self.previous_expert = [None] * self.num_envs
         self.past_actions = [[] for _ in range(self.num_envs)]
 

@@ -118,3 +118,29 @@ def test_image_policies_encode_only_the_newest_state_and_match_a_full_recompute(
     ctx["states"] = new_state()[:, :, None].repeat(K, axis=2)
     policy.logits(ctx)
     assert policy.calls["full"] == 2
+
+
+class LanguageDrivenPolicy:
+    """Acts on the feedback it is given, so its episodes change if the teacher's words do."""
+
+    num_agents = 2
+
+    def __call__(self, context, infos):
+        lang = context["lang"][:, :, -1]  # [S, E, D]
+        return ((np.abs(lang).sum(-1) * 1e4).astype(np.int64) % 4).reshape(len(infos), 1)
+
+
+@pytest.mark.parametrize("max_envs", [2, 7, 16])
+def test_chunked_evaluation_equals_one_batch(encoder, max_envs):
+    """Fewer environments alive at once (``max_envs``) gives the same episodes and teacher counts."""
+    spec = get_spec("toy")
+    runs = {}
+    for chunks in (None, max_envs):
+        teacher = make_teacher("simulated-human", spec)
+        report = evaluate("toy", LanguageDrivenPolicy(), list(range(9)), encoder, teacher=teacher, target_return=1.0,
+                          return_scale=1.0, context_len=4, progress=False, max_envs=chunks)
+        runs[chunks] = report
+    one, chunked = runs[None], runs[max_envs]
+    assert chunked.episodes == one.episodes
+    assert chunked.teacher_stats == one.teacher_stats
+    assert chunked.overall == one.overall

@@ -33,6 +33,23 @@ def test_metaworld_task_sets_are_evaluated_with_disturbances():
         assert get_spec(name).eval_task_set("rq1") == "rq1"
 
 
+# Episode caps of the official evaluators (official_code_notes.md, env_rules.md): Messenger
+# max_ep_len 50; HomeGrid's loop runs to max_ep_len 100 (its 50-step truncation is ignored);
+# ALFWorld max_nb_steps_per_episode 100; MetaWorld 30 macro steps.
+@pytest.mark.parametrize("env, cap", [("messenger", 50), ("homegrid", 100), ("alfworld", 100), ("metaworld", 30)])
+def test_episode_caps_are_the_official_evaluators(env, cap):
+    assert get_spec(env).max_episode_steps == cap
+
+
+def test_evaluation_episodes_never_reuse_a_training_seed():
+    """The official Messenger/MetaWorld evaluators reuse seeds 0..99 of their training data; ours
+    start past every seed a preset generates (training, then adaptation data)."""
+    largest = max(max(s.rq1_trajectories, s.rq2_pretrain_trajectories) for s in common.SIZES.values())
+    episodes = max(s.eval_episodes for s in common.SIZES.values())
+    assert common.EVAL_SEED_OFFSET > 20 * largest  # 20x: MetaWorld's success-only generation retries
+    assert common.ADAPT_SEED_OFFSET - common.EVAL_SEED_OFFSET > episodes  # evaluation below adaptation data
+
+
 @pytest.mark.parametrize("flag, expected", [([], True), (["--no-disturbances"], False)])
 def test_metaworld_evaluations_use_the_disturbed_task_sets_unless_told_not_to(tmp_path, monkeypatch, flag, expected):
     """Context.evaluation (every experiment's evaluation) builds the environment with disturbances."""

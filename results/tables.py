@@ -1,0 +1,74 @@
+"""Print the README's result tables from the committed result folders under results/.
+
+    python results/tables.py            # every table
+    python results/tables.py rq1        # the tables of one command
+
+Each folder holds a command's results.json (rows with success_mean / success_ci95 over runs) and
+command.txt (the command line, wall time and peak RSS that results/sweep.sh recorded).
+"""
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+HERE = Path(__file__).parent
+ORDER = {"rq1": ("none", "template_h", "template_f", "template_hf", "pool_hf")}
+LABELS = {"none": "no language", "template_h": "template H", "template_f": "template F",
+          "template_hf": "template H+F", "pool_hf": "pool H+F", "pool_h": "pool H", "pool_f": "pool F"}
+
+
+def load(name: str):
+    folder = HERE / name
+    results = json.loads((folder / "results.json").read_text())
+    lines = (folder / "command.txt").read_text().splitlines()
+    return results, {"command": lines[0], "wall": lines[1].removeprefix("wall "), "rss": lines[2].removeprefix("peak RSS ")}
+
+
+def cell(row: dict, metric: str = "success") -> str:
+    return f"{row[f'{metric}_mean']:.2f} ± {row[f'{metric}_ci95']:.2f}"
+
+
+def minutes(wall: str) -> str:
+    seconds = int(wall.split()[0])
+    return f"{seconds // 60} min {seconds % 60:02d} s"
+
+
+def rq1_table() -> list[str]:
+    out = ["| environment | train silence | runs x episodes | " + " | ".join(LABELS[s] for s in ORDER["rq1"])
+           + " | wall, peak RSS |", "|---" * (len(ORDER["rq1"]) + 4) + "|"]
+    for folder in sorted(HERE.glob("rq1-*/results.json")):
+        results, info = load(folder.parent.name)
+        rows = {r["setting"]: r for r in results["rows"]}
+        runs = f"{rows['none']['runs']} x {rows['none']['episodes_per_run']}"
+        best = max(rows.values(), key=lambda r: r["success_mean"])["setting"]
+        cells = [f"**{cell(rows[s])}**" if s == best else cell(rows[s]) for s in ORDER["rq1"] if s in rows]
+        extra = "" if results.get("pad_language", "masked") == "masked" else f", pad {results['pad_language']}"
+        out.append(f"| {results['env']}{extra} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
+                   + f" | {minutes(info['wall'])}, {info['rss']} |")
+    return out
+
+
+def line_table(command: str, x_key: str) -> list[str]:
+    out = []
+    for folder in sorted(HERE.glob(f"{command}-*/results.json")):
+        results, info = load(folder.parent.name)
+        rows = results["rows"]
+        out.append(f"{folder.parent.name} (train silence {results.get('train_silence', 0)}, "
+                   f"{rows[0]['runs']} x {rows[0]['episodes_per_run']}, {minutes(info['wall'])}):")
+        out.append(" | ".join(f"{r[x_key]}: {cell(r)}" for r in rows))
+    return out
+
+
+def main(argv=None) -> None:
+    which = (argv or sys.argv[1:]) or ["rq1", "frequency", "corrupted"]
+    if "rq1" in which:
+        print("\n".join(rq1_table()), end="\n\n")
+    if "frequency" in which:
+        print("\n".join(line_table("frequency", "p")), end="\n\n")
+    if "corrupted" in which:
+        print("\n".join(line_table("corrupted", "condition")), end="\n\n")
+
+
+if __name__ == "__main__":
+    main()
