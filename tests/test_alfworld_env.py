@@ -250,9 +250,9 @@ def test_expert_length_is_computed_once_and_cached(root, tmp_path, monkeypatch):
 def test_gymnasium_id(root):
     env = gymnasium.make(GYM_ID, games=smallest(root, PICK), data_root=root, expert_length="off")
     try:
-        state, info = env.reset(seed=0)
-        state, reward, terminated, truncated, info = env.step(info["expert_action"])
-        assert state.shape == (3,) and not terminated
+        obs, info = env.reset(seed=0)
+        obs, reward, terminated, truncated, info = env.step(info["expert_action"])
+        assert obs["state"].shape == (3,) and obs["text"] == info["observation_text"] and not terminated
     finally:
         env.close()
 

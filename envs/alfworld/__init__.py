@@ -5,14 +5,14 @@ LLF-style hindsight / foresight. ``SPEC`` tells the rest of the project how to u
     env = SPEC.make_env(**SPEC.tasks["rq1"].env_kwargs, split="eval")
 
 Importing this package is cheap: textworld and alfworld are imported when an env is made. The
-gymnasium id ``ltdt/ALFWorld-v0`` makes the same env (``gymnasium.make("ltdt/ALFWorld-v0", ...)``).
+gymnasium id ``ltdt/ALFWorld-v0`` makes the same env with the text in the observation
+(``AlfworldEnv(text_observation=True)``: ``{"state": flags, "text": str}``).
 Games: ``$ALFWORLD_DATA`` (real data) or the project's sample (see ``envs.alfworld.data``).
 """
 from __future__ import annotations
 
 from pathlib import Path
 
-import gymnasium
 import numpy as np
 
 from envs.alfworld import codec, feedback
@@ -22,7 +22,7 @@ from envs.alfworld.env import DEFAULT_STATE_FLAGS, MAX_EPISODE_STEPS, STATE_FLAG
 from envs.alfworld.policy import PerturbedExpert, make_behaviour
 from envs.base import EnvSpec, Feedback, TaskSet
 
-GYM_ID = "ltdt/ALFWorld-v0"
+GYM_ID = "ltdt/ALFWorld-v0"  # registered by ``import envs``; its observation carries the text
 POOL_PATH = Path(__file__).with_name("pool.json")
 
 PICK, CLEAN, HEAT = TASK_TYPES[1], TASK_TYPES[3], TASK_TYPES[4]
@@ -73,9 +73,6 @@ def make_spec(state_flags: tuple[str, ...] = DEFAULT_STATE_FLAGS) -> EnvSpec:
 
 
 SPEC = make_spec()
-
-if GYM_ID not in gymnasium.registry:
-    gymnasium.register(id=GYM_ID, entry_point="envs.alfworld.env:AlfworldEnv")
 
 __all__ = [
     "SPEC", "GYM_ID", "POOL_PATH", "AlfworldEnv", "PerturbedExpert", "make_env", "make_behaviour",

@@ -11,6 +11,12 @@ select games reproducibly, and the expert's own random choices are seeded by ``s
     info["observation_text"], info["task"], info["admissible"]   # str, str, int (M, 5)
     state, reward, terminated, truncated, info = env.step(info["expert_action"])
 
+With ``text_observation=True`` (what ``gymnasium.make("ltdt/ALFWorld-v0")`` builds) the observation
+is ``{"state": flags, "text": the game's text}``, a ``Dict`` of a ``Box`` and a ``Text`` space. The
+project's pipeline keeps the default (the flags alone): it embeds the text, which it takes from
+``info["observation_text"]``, through the sentence cache, and stores it as ids into the dataset's
+sentence table, not as characters.
+
 Costs on this project's 2-core machines (with ``envs.alfworld.speedups``): a step 0.02-0.2 s, most
 of it TextWorld wording every admissible command; a reset 0.1-0.6 s, or 1-5 s the first time a
 game is met (its PDDL is translated once, then cached on disk).
@@ -19,8 +25,10 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import random
 import re
+import string
 import sys
 from pathlib import Path
 from typing import Any, Sequence
@@ -54,6 +62,11 @@ _TREATMENT = {
     "look_at_obj_in_light": ("use", ("desklamp", "floorlamp"), None),
 }
 _TASK_RE = re.compile(r"Your task is to: (.*?)\.?\s*$", re.S)
+# The ``Text`` part of the observation (text_observation=True): printable ASCII, what TextWorld
+# writes; anything else becomes "?", and text beyond the cap is cut (a room's description is a
+# few hundred characters).
+TEXT_CHARSET = string.printable
+MAX_TEXT_LENGTH = 8192
 
 
 @contextlib.contextmanager
@@ -110,6 +123,28 @@ class _Expert:
         return command
 
 
+def _close_game_files() -> None:
+    """Make textworld's ``PddlEnv.load`` close the game file it reads (textworld 1.7 does
+    ``json.load(open(path))``, leaving one open file per load, which ``check_env`` reports as a
+    ResourceWarning): read the file here and hand it the parsed game. Same result otherwise."""
+    from textworld.envs.pddl.pddl import PddlEnv
+
+    original = PddlEnv.load
+    if getattr(original, "closes_game_files", False):
+        return
+
+    def load(self, filename_or_data):
+        if not isinstance(filename_or_data, (str, os.PathLike)):
+            return original(self, filename_or_data)
+        with open(filename_or_data) as f:
+            game = json.load(f)
+        original(self, game)
+        self._game_file = filename_or_data  # as the original sets it for a file name
+
+    load.closes_game_files = True
+    PddlEnv.load = load
+
+
 def _fallback(admissible: Sequence[str]) -> str:
     return "look" if "look" in admissible else admissible[0]
 
@@ -131,9 +166,11 @@ class AlfworldEnv(gymnasium.Env):
       expert_length: "compute" (run the expert once per game and cache its episode length on
         disk), "cache_only" (use a cached length, else None), "off" (always None).
       grammar_fix: "rewrite" (default), "package" or "none"; see ``envs.alfworld.data``.
+      text_observation: the observation is ``{"state": flags, "text": str}`` (a ``Dict`` space
+        with a ``Text``) instead of the flags alone; the text is in ``info`` either way.
     """
 
-    metadata = {"render_modes": ["ansi"]}
+    metadata = {"render_modes": ["ansi"], "render_fps": 4}
 
     def __init__(
         self,
@@ -150,6 +187,7 @@ class AlfworldEnv(gymnasium.Env):
         expert_length: str = "compute",
         grammar_fix: str = "rewrite",
         render_mode: str | None = None,
+        text_observation: bool = False,
     ):
         for name, value, choices in (
             ("hindsight", hindsight, feedback.HINDSIGHT_MODES),
@@ -189,7 +227,15 @@ class AlfworldEnv(gymnasium.Env):
                 + data._how_to_get_games([str(where)])
             )
 
-        self.observation_space = gymnasium.spaces.Box(0.0, 1.0, (len(self.state_flags),), np.float32)
+        self.text_observation = bool(text_observation)
+        flags_space = gymnasium.spaces.Box(0.0, 1.0, (len(self.state_flags),), np.float32)
+        if self.text_observation:
+            self.observation_space = gymnasium.spaces.Dict({
+                "state": flags_space,
+                "text": gymnasium.spaces.Text(MAX_TEXT_LENGTH, min_length=0, charset=TEXT_CHARSET),
+            })
+        else:
+            self.observation_space = flags_space
         self.action_space = gymnasium.spaces.MultiDiscrete(np.asarray(codec.ACTION_HEADS))
 
         self._textworld = None      # the loaded TextWorld game
@@ -215,6 +261,7 @@ class AlfworldEnv(gymnasium.Env):
         from alfworld.agents.environment.alfred_tw_env import AlfredDemangler, AlfredInfos
 
         speedups.install()
+        _close_game_files()
         playable = self._playable.get(game.path)
         if playable is None:
             root = self.data_root if self.data_root is not None else game.path.parents[4]  # above json_2.1.1/
@@ -309,7 +356,7 @@ class AlfworldEnv(gymnasium.Env):
         )
         info = self._info(hindsight=None, foresight=fore, success=False)
         info["expert_length"] = expert_length
-        return self._flags(), info
+        return self._observe(), info
 
     def step(self, action):
         if not self._episode_active:
@@ -346,7 +393,7 @@ class AlfworldEnv(gymnasium.Env):
             self._expert_command = None
         info = self._info(hindsight=hind, foresight=fore, success=won)
         info["command"] = command
-        return self._flags(), reward, terminated, truncated, info
+        return self._observe(), reward, terminated, truncated, info
 
     # -- state, text and info ----------------------------------------------------------------
 
@@ -366,6 +413,13 @@ class AlfworldEnv(gymnasium.Env):
     @staticmethod
     def _class_of(entity: str) -> str:
         return entity.split()[0]
+
+    def _observe(self):
+        """The observation: the flags, or with ``text_observation`` the flags and the text."""
+        if not self.text_observation:
+            return self._flags()
+        text = "".join(c if c in TEXT_CHARSET else "?" for c in self._observation[:MAX_TEXT_LENGTH])
+        return {"state": self._flags(), "text": text}
 
     def _flags(self) -> np.ndarray:
         """The state vector: ``self.state_flags`` read off the admissible commands and the facts."""

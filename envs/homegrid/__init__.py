@@ -8,8 +8,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import gymnasium
-
 from envs.base import EnvSpec, TaskSet
 from envs.homegrid.behaviour import make_behaviour
 from envs.homegrid.env import MAX_EPISODE_STEPS, HomeGridEnv
@@ -17,9 +15,7 @@ from envs.homegrid.feedback import disturb
 from envs.homegrid.tiles import VIEW_SHAPE
 from envs.homegrid.world import TASK_TYPES
 
-GYM_ID = "ltdt/HomeGrid-v0"
-if GYM_ID not in gymnasium.registry:
-    gymnasium.register(id=GYM_ID, entry_point="envs.homegrid.env:HomeGridEnv")
+GYM_ID = "ltdt/HomeGrid-v0"  # registered by ``import envs``
 
 SEEN_TASK_TYPES = ("find", "get", "rearrange", "open")  # RQ1, and RQ2 pre-training
 ACTION_DESCRIPTION = (

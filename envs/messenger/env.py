@@ -283,7 +283,7 @@ class MessengerEnv(gym.Env):
     moves, observation shuffles). ``step`` after the end returns a zero reward and changes nothing.
     """
 
-    metadata = {"render_modes": ["ansi"]}
+    metadata = {"render_modes": ["ansi"], "render_fps": 4}
 
     def __init__(self, config: MessengerConfig | None = None, *, render_mode: str | None = None,
                  expert_length: bool = True, summary: bool = True, **config_kwargs):
@@ -343,6 +343,3 @@ def make_env(**kwargs) -> MessengerEnv:
     """``SPEC.make_env``: a ``MessengerEnv`` with the given options."""
     return MessengerEnv(**kwargs)
 
-
-if ENV_ID not in gym.registry:
-    gym.register(id=ENV_ID, entry_point="envs.messenger.env:MessengerEnv")

@@ -9,15 +9,13 @@ adaptation with one action head. ``SPECS["hammer"]`` is the same environment wit
 default task, for working on hammer alone. ``make_spec`` builds the variants (39-d observation,
 the official shaped reward).
 
-Importing this package registers the gymnasium ids ``ltdt/MetaWorld-assembly-v0`` and
-``ltdt/MetaWorld-hammer-v0``; MuJoCo and metaworld are imported only when an environment is made.
+The gymnasium ids ``ltdt/MetaWorld-assembly-v0`` and ``ltdt/MetaWorld-hammer-v0`` are registered
+by ``import envs``; MuJoCo and metaworld are imported only when an environment is made.
 """
 from __future__ import annotations
 
 import functools
 from pathlib import Path
-
-import gymnasium
 
 from envs.base import EnvSpec, TaskSet
 from envs.metaworld import tasks as _tasks
@@ -92,13 +90,6 @@ def make_spec(task: str = "assembly", full_obs: bool = False, reward: str = "spa
 SPEC = make_spec("assembly")
 SPECS = {"assembly": SPEC, "hammer": make_spec("hammer")}
 
-GYM_IDS = {"assembly": "ltdt/MetaWorld-assembly-v0", "hammer": "ltdt/MetaWorld-hammer-v0"}
-for _task, _id in GYM_IDS.items():
-    if _id not in gymnasium.registry:
-        gymnasium.register(
-            id=_id,
-            entry_point="envs.metaworld.env:MetaWorldMacroEnv",
-            kwargs={"task": _task, "max_macro_steps": MAX_MACRO_STEPS},
-        )
+GYM_IDS = {"assembly": "ltdt/MetaWorld-assembly-v0", "hammer": "ltdt/MetaWorld-hammer-v0"}  # registered by ``import envs``
 
 __all__ = ["SPEC", "SPECS", "GYM_IDS", "MetaWorldMacroEnv", "make_spec", "make_behaviour", "disturb"]
