@@ -31,6 +31,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from envs.registry import KNOWN_ENVS, get_spec
+from ltdt_jax import tblog
 
 PRESETS = ("smoke", "medium", "paper")
 PARALLEL_MODES = ("none", "data", "seeds", "auto")  # ltdt_jax.parallel.MODES (not imported: no JAX at parse time)
@@ -140,6 +141,9 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                    help="environments alive at once during evaluation (the episodes run in chunks; results "
                         "do not depend on it; 500 MetaWorld simulators take about 12 GB)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-tensorboard", action="store_true",
+                   help="no TensorBoard event files (by default each agent's training and evaluations are "
+                        "logged under agents/<agent>/tensorboard/; view with tensorboard --logdir runs/)")
     p.add_argument("--parallel", default="none", choices=PARALLEL_MODES,
                    help="training over every device (of every process): seeds spread over devices, the batch "
                         "split over them (data), both (auto), or one device (none); see ltdt_jax/parallel.py")
@@ -408,6 +412,7 @@ class Context:
         atlas = self.atlas() if model_cfg.state_encoder == "tiles" else None
         train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
               init_params=init_params, extra_meta={"agent": name}, progress=self.progress,
+              tensorboard=tblog.enabled(self.args),
               # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
               parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
         write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
@@ -449,6 +454,7 @@ class Context:
                   "episodes": report.episodes, "per_agent": report.per_agent, "overall": report.overall,
                   "teacher_stats": report.teacher_stats}
         write_json(out, result)
+        tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps, tblog.enabled(self.args))
         return result
 
 

@@ -22,6 +22,7 @@ import numpy as np
 import optax
 
 from ltdt_jax import model as ltdt_model
+from ltdt_jax import tblog
 from ltdt_jax.checkpoint import Checkpointer, run_meta
 from ltdt_jax.config import ModelConfig, TrainConfig, to_dict
 from ltdt_jax.data import Dataset, check_compatible, returns_to_go, stats_dict
@@ -255,6 +256,7 @@ def train(
     stop_at: int | None = None,
     progress: bool = True,
     parallel: str = "none",
+    tensorboard: bool = True,
 ) -> TrainResult:
     """Train one agent per seed, all in one jit, checkpointing into ``run_dir/checkpoints``.
 
@@ -266,6 +268,8 @@ def train(
     ``parallel`` (``ltdt_jax.parallel.MODES``) lays seeds and/or the batch over every device of
     every process (call ``ltdt_jax.parallel.initialize`` first on several hosts); ``none`` is the
     single-device path.
+    ``tensorboard`` also writes the loss, learning rate and speed of each seed as TensorBoard
+    event files under ``run_dir/tensorboard/seed_<s>/`` (``ltdt_jax.tblog``).
     """
     check_compatible(dataset, model_cfg, where=str(dataset.meta.get("path", "dataset")))
     run_dir = Path(run_dir)
@@ -278,6 +282,7 @@ def train(
     seed_array = jnp.asarray(seeds, jnp.int32)
 
     ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=train_cfg.max_to_keep)
+    board = tblog.TrainLog(run_dir, seeds, enabled=tensorboard)
     try:
         state = _initial_state(ckpt, model_cfg, train_cfg, seeds, init_params)
         step = int(np.asarray(state["step"])[0])
@@ -311,16 +316,19 @@ def train(
             final_loss = loss.mean(1)
             rate = (step - started_step) / max(time.perf_counter() - started, 1e-9)
             lr = float(np.asarray(metrics["lr"])[0, -1])
+            grad_norm = np.asarray(metrics["grad_norm"]).mean(1)
             _append_jsonl(metrics_file, [
                 {"step": step, "seed": s, "loss": float(final_loss[i]),
-                 "grad_norm": float(np.asarray(metrics["grad_norm"])[i].mean()), "lr": lr, "steps_per_s": rate}
+                 "grad_norm": float(grad_norm[i]), "lr": lr, "steps_per_s": rate}
                 for i, s in enumerate(seeds)
             ])
+            board.log(step, final_loss, grad_norm, lr, rate)
             if bar is not None:
                 bar.update(n)
                 bar.set_postfix(loss=f"{final_loss.mean():.4f}", steps_s=f"{rate:.1f}")
             if step % save_every == 0 or step == end:
                 ckpt.save(step, state, stats_np, meta)
+                board.flush()
                 last_saved = step
         if bar is not None:
             bar.close()
@@ -328,6 +336,7 @@ def train(
         return TrainResult(state=state, stats=stats_np, final_loss=final_loss,
                            steps_per_second=(step - started_step) / elapsed if elapsed > 0 else float("nan"))
     finally:
+        board.close()
         ckpt.close()
 
 

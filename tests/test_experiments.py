@@ -34,6 +34,21 @@ def test_rq1_writes_every_output_with_one_row_per_setting(toy_run):
     assert "| pool_hf |" in (run_dir / "summary.md").read_text()
 
 
+def test_rq1_logs_every_agent_to_tensorboard(toy_run):
+    from ltdt_jax import tblog
+
+    run_dir, _ = toy_run
+    agents = sorted((run_dir / "agents").iterdir())
+    assert len(agents) == len(common.RQ1_SETTINGS)
+    for agent in agents:
+        for seed in (0, 1):
+            files = list(tblog.seed_dir(agent, seed).glob("events.out.tfevents.*"))
+            assert files and all(f.stat().st_size > 0 for f in files), (agent.name, seed)
+            tags = {tag for tag, _, _ in tblog.read_scalars(tblog.seed_dir(agent, seed))}
+            assert {"train/loss", "train/lr", "train/steps_per_s",
+                    "eval/rq1/simulated-human/success", "eval/rq1/simulated-human/return"} <= tags
+
+
 def test_finished_work_is_skipped_on_rerun(toy_run, monkeypatch):
     run_dir, _ = toy_run
     calls = []

@@ -1,0 +1,157 @@
+"""TensorBoard event files for training and evaluation, written with ``tensorboardX`` (no
+TensorFlow), so ``tensorboard --logdir runs/`` shows every agent of every run.
+
+Each agent directory gets one TensorBoard run per seed, so the seeds of an agent are curves side
+by side:
+
+    <agent_dir>/tensorboard/seed_<s>/events.out.tfevents.*
+        train/loss, train/grad_norm, train/lr, train/steps_per_s    every train chunk
+        eval/<task set>/<teacher>/<metric>                          each evaluation, at the
+                                                                    agent's last train step
+
+Only process 0 of a multi-process run writes (every process trains and evaluates the same thing).
+``read_scalars`` reads an event file back without TensorBoard (the TFRecord framing, CRCs
+checked), for tests and quick looks.
+"""
+from __future__ import annotations
+
+import struct
+import sys
+from pathlib import Path
+from typing import Any, Iterator, Mapping, Sequence
+
+import numpy as np
+
+SUBDIR = "tensorboard"
+EVAL_METRICS = ("success", "return", "path_weighted_return", "length")
+
+
+def enabled(args) -> bool:
+    """Whether a command's arguments leave TensorBoard on (``--no-tensorboard`` turns it off)."""
+    return not getattr(args, "no_tensorboard", False)
+
+
+def _is_writer_process() -> bool:
+    if "jax" not in sys.modules:  # nothing started JAX, so there is one process
+        return True
+    import jax
+
+    return jax.process_index() == 0
+
+
+def seed_dir(agent_dir: str | Path, seed: int) -> Path:
+    return Path(agent_dir) / SUBDIR / f"seed_{int(seed)}"
+
+
+def _writer(log_dir: Path):
+    from tensorboardX import SummaryWriter
+
+    log_dir.mkdir(parents=True, exist_ok=True)
+    # flush_secs: a long chunk's curve shows up without waiting for the default two minutes.
+    return SummaryWriter(logdir=str(log_dir), flush_secs=10)
+
+
+class TrainLog:
+    """One writer per seed; ``log`` one train chunk's metrics, ``flush`` at each checkpoint.
+
+    With ``enabled=False`` (or on a process other than 0) every method does nothing.
+    """
+
+    def __init__(self, agent_dir: str | Path, seeds: Sequence[int], enabled: bool = True):
+        self.seeds = [int(s) for s in seeds]
+        self.writers = ([_writer(seed_dir(agent_dir, s)) for s in self.seeds]
+                        if enabled and _is_writer_process() else [])
+
+    def log(self, step: int, loss: Sequence[float], grad_norm: Sequence[float], lr: float,
+            steps_per_s: float) -> None:
+        """Scalars at train ``step``: ``loss`` and ``grad_norm`` per seed [S], shared lr and speed."""
+        for i, writer in enumerate(self.writers):
+            writer.add_scalar("train/loss", float(loss[i]), step)
+            writer.add_scalar("train/grad_norm", float(grad_norm[i]), step)
+            writer.add_scalar("train/lr", float(lr), step)
+            writer.add_scalar("train/steps_per_s", float(steps_per_s), step)
+
+    def flush(self) -> None:
+        for writer in self.writers:
+            writer.flush()
+
+    def close(self) -> None:
+        for writer in self.writers:
+            writer.close()
+        self.writers = []
+
+
+def evaluation_tag(task_set: str, teacher: str, options: Mapping[str, Any] | None = None) -> str:
+    """``eval/<task set>/<teacher>`` with the teacher's options, e.g. ``eval/rq1/frequency-p0.2``
+    (TensorBoard tags keep only letters, digits, ``_ - . /``; tensorboardX turns the rest into ``_``)."""
+    label = teacher + "".join(f"-{k}{v}" for k, v in sorted((options or {}).items()))
+    return f"eval/{task_set}/{label}"
+
+
+def log_evaluation(agent_dir: str | Path, result: Mapping[str, Any], seeds: Sequence[int], step: int,
+                   enabled: bool = True) -> None:
+    """Each seed's mean success, return, path-weighted return and length of one evaluation.
+
+    ``result`` is what ``experiments.common.Context.evaluation`` returns (its ``per_agent`` rows
+    are in the order of ``seeds``); ``step`` is the agent's number of train steps.
+    """
+    if not enabled or not _is_writer_process():
+        return
+    prefix = evaluation_tag(result["task_set"], result["teacher"], result.get("teacher_options"))
+    for row in result["per_agent"]:
+        writer = _writer(seed_dir(agent_dir, seeds[int(row["agent"])]))
+        try:
+            for metric in EVAL_METRICS:
+                value = row.get(metric)
+                if value is not None and np.isfinite(value):
+                    writer.add_scalar(f"{prefix}/{metric}", float(value), int(step))
+        finally:
+            writer.close()
+
+
+# ---------------------------------------------------------------------------------------------
+# Reading back
+
+
+def _records(path: Path) -> Iterator[bytes]:
+    """The records of a TFRecord file: u64 length, u32 masked CRC of it, data, u32 masked CRC."""
+    from tensorboardX.record_writer import masked_crc32c
+
+    data = Path(path).read_bytes()
+    at = 0
+    while at < len(data):
+        if at + 12 > len(data):
+            raise ValueError(f"{path}: truncated record header at byte {at}")
+        header = data[at:at + 8]
+        (length,) = struct.unpack("<Q", header)
+        (header_crc,) = struct.unpack("<I", data[at + 8:at + 12])
+        if header_crc != masked_crc32c(header):
+            raise ValueError(f"{path}: bad length CRC at byte {at}")
+        body = data[at + 12:at + 12 + length]
+        if len(body) != length or at + 16 + length > len(data):
+            raise ValueError(f"{path}: truncated record at byte {at}")
+        (body_crc,) = struct.unpack("<I", data[at + 12 + length:at + 16 + length])
+        if body_crc != masked_crc32c(body):
+            raise ValueError(f"{path}: bad data CRC at byte {at}")
+        yield body
+        at += 16 + length
+
+
+def read_scalars(path: str | Path) -> list[tuple[str, int, float]]:
+    """(tag, step, value) of every scalar in one event file, or in every event file under a
+    directory, in file order."""
+    from tensorboardX.proto import event_pb2
+
+    path = Path(path)
+    files = sorted(path.rglob("events.out.tfevents.*")) if path.is_dir() else [path]
+    out = []
+    for file in files:
+        for record in _records(file):
+            event = event_pb2.Event.FromString(record)
+            if event.HasField("summary"):
+                out += [(v.tag, int(event.step), float(v.simple_value)) for v in event.summary.value
+                        if v.HasField("simple_value")]
+    return out
+
+
+__all__ = ["SUBDIR", "TrainLog", "enabled", "evaluation_tag", "log_evaluation", "read_scalars", "seed_dir"]

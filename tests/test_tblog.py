@@ -1,0 +1,92 @@
+"""TensorBoard event files: training writes each seed's loss, learning rate and speed, every
+evaluation its success and return; the files read back (TFRecord framing and CRCs checked) to
+the numbers in metrics.jsonl and the evaluation's results. (The default suite also checks the
+event files of the experiments' shared toy run, in test_experiments.py.)"""
+import json
+
+import numpy as np
+import pytest
+
+from conftest import random_dataset
+from ltdt_jax import tblog
+from ltdt_jax.config import ModelConfig, TrainConfig
+from ltdt_jax.train import train
+
+MODEL = ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1,
+                    n_heads=1, context_len=3, max_timestep=16, dropout=0.1)
+TRAIN = TrainConfig(batch_size=8, learning_rate=3e-3, warmup_steps=4, num_steps=20, steps_per_call=5,
+                    checkpoint_every=10)
+
+
+def event_files(directory):
+    files = sorted(directory.rglob("events.out.tfevents.*"))
+    assert files, f"no event file under {directory}"
+    assert all(f.stat().st_size > 0 for f in files), "an event file is empty"
+    return files
+
+
+def test_training_writes_loss_lr_and_speed_per_seed(tmp_path):
+    train(MODEL, TRAIN, random_dataset(), tmp_path, seeds=(0, 3), progress=False)
+    logged = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    for seed in (0, 3):
+        event_files(tblog.seed_dir(tmp_path, seed))
+        scalars = tblog.read_scalars(tblog.seed_dir(tmp_path, seed))
+        by_tag = {}
+        for tag, step, value in scalars:
+            by_tag.setdefault(tag, []).append((step, value))
+        assert set(by_tag) == {"train/loss", "train/grad_norm", "train/lr", "train/steps_per_s"}
+        mine = [row for row in logged if row["seed"] == seed]
+        assert [s for s, _ in by_tag["train/loss"]] == [row["step"] for row in mine] == [5, 10, 15, 20]
+        np.testing.assert_allclose([v for _, v in by_tag["train/loss"]], [row["loss"] for row in mine], rtol=1e-6)
+        np.testing.assert_allclose([v for _, v in by_tag["train/lr"]], [row["lr"] for row in mine], rtol=1e-6)
+        assert all(v > 0 for _, v in by_tag["train/steps_per_s"])
+
+
+def test_tensorboard_off_writes_no_event_file(tmp_path):
+    train(MODEL, TRAIN, random_dataset(), tmp_path, seeds=(0, 3), progress=False, tensorboard=False)
+    assert (tmp_path / "metrics.jsonl").is_file()
+    assert not (tmp_path / tblog.SUBDIR).exists()
+
+
+def test_evaluation_scalars_per_seed(tmp_path):
+    result = {"task_set": "rq1", "teacher": "frequency", "teacher_options": {"p": 0.2},
+              "per_agent": [{"agent": 0, "success": 0.5, "return": 0.75, "path_weighted_return": float("nan"), "length": 7.0},
+                            {"agent": 1, "success": 1.0, "return": 1.5, "path_weighted_return": 1.2, "length": 4.0}]}
+    tblog.log_evaluation(tmp_path, result, seeds=[4, 9], step=300)
+    event_files(tmp_path)
+    prefix = "eval/rq1/frequency-p0.2"
+    assert sorted(tblog.read_scalars(tblog.seed_dir(tmp_path, 4))) == sorted([
+        (f"{prefix}/success", 300, 0.5), (f"{prefix}/return", 300, 0.75), (f"{prefix}/length", 300, 7.0)])
+    assert (f"{prefix}/path_weighted_return", 300, pytest.approx(1.2)) in tblog.read_scalars(tblog.seed_dir(tmp_path, 9))
+
+
+def test_damaged_event_file_is_refused(tmp_path):
+    tblog.log_evaluation(tmp_path, {"task_set": "a", "teacher": "none", "per_agent": [{"agent": 0, "success": 1.0}]},
+                         seeds=[0], step=1)
+    (file,) = event_files(tmp_path)
+    data = bytearray(file.read_bytes())
+    data[-6] ^= 0xFF
+    file.write_bytes(bytes(data))
+    with pytest.raises(ValueError, match="CRC"):
+        tblog.read_scalars(file)
+
+
+@pytest.mark.slow
+def test_experiment_logs_training_and_evaluation(tmp_path):
+    from experiments import rq1
+
+    fast = ["--env", "toy", "--no-progress", "--train-steps", "40", "--eval-episodes", "4", "--trajectories", "20",
+            "--seeds", "0", "1", "--settings", "pool_hf"]
+    rq1.run([*fast, "--run-dir", str(tmp_path / "on")])
+    (agent,) = (tmp_path / "on" / "agents").iterdir()
+    results = json.loads((tmp_path / "on" / "results.json").read_text())
+    for seed in (0, 1):
+        event_files(tblog.seed_dir(agent, seed))
+        scalars = {(tag, step): value for tag, step, value in tblog.read_scalars(tblog.seed_dir(agent, seed))}
+        assert ("train/loss", 40) in scalars
+        episodes = [e for e in results["episodes"] if e["agent"] == seed]
+        success = np.mean([e["success"] for e in episodes])
+        assert scalars[("eval/rq1/simulated-human/success", 40)] == pytest.approx(success)
+        assert ("eval/rq1/simulated-human/return", 40) in scalars
+    rq1.run([*fast, "--run-dir", str(tmp_path / "off"), "--no-tensorboard"])
+    assert not list((tmp_path / "off").rglob("events.out.tfevents.*"))
