@@ -27,6 +27,13 @@ GYM_IDS: dict[str, tuple[str, dict]] = {
     "ltdt/ALFWorld-v0": ("envs.alfworld.env:AlfworldEnv", {"text_observation": True}),
 }
 
+# id -> the ``envs.registry`` name of the environment it makes.
+ENV_OF_GYM_ID = {
+    "ltdt/Toy-v0": "toy", "ltdt/Messenger-v0": "messenger", "ltdt/HomeGrid-v0": "homegrid",
+    "ltdt/MetaWorld-assembly-v0": "metaworld", "ltdt/MetaWorld-hammer-v0": "metaworld",
+    "ltdt/ALFWorld-v0": "alfworld",
+}
+
 
 def register_envs() -> None:
     """Register every id of ``GYM_IDS`` that gymnasium does not know yet (idempotent)."""

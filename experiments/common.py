@@ -140,6 +140,9 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--eval-max-envs", type=int, default=128,
                    help="environments alive at once during evaluation (the episodes run in chunks; results "
                         "do not depend on it; 500 MetaWorld simulators take about 12 GB)")
+    p.add_argument("--from-minari", nargs="+", default=None, metavar="NAME",
+                   help="train from these Minari datasets (python -m ltdt_jax.data export ... --minari NAME) "
+                        "instead of generating data; each holds one task set in one language setting")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-tensorboard", action="store_true",
                    help="no TensorBoard event files (by default each agent's training and evaluations are "
@@ -186,6 +189,10 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
     elif getattr(args, "num_processes", 1) != 1:
         raise UsageError("--num-processes above 1 needs --coordinator host:port (the address of process 0)")
     get_spec(args.env)  # imports the environment: a missing simulator fails here, before any work
+    if getattr(args, "from_minari", None):
+        from experiments.from_minari import check_names
+
+        check_names(args.from_minari, args.env)
 
 
 def run_dir_for(args, command: str) -> Path:
@@ -291,6 +298,10 @@ class Context:
 
     def datasets(self, task_set: str, num: int, settings: Sequence[str], seed_offset: int = 0) -> dict[str, Path]:
         """Datasets of ``num`` trajectories of ``task_set`` for each language setting (cached)."""
+        if self.args.from_minari:
+            from experiments import from_minari
+
+            return from_minari.datasets(self, task_set, num, settings)
         from ltdt_jax.data import load_dataset, write_dataset
         from ltdt_jax.generate import build_dataset
 

@@ -1,0 +1,162 @@
+"""Minari round trip: a generated dataset exported with ``python -m ltdt_jax.data export ...
+--minari NAME`` is a real Minari dataset (read back with ``minari.load_dataset``) whose
+observations carry the state, the task and the step's feedback text; read back into our format
+(the text embedded again through the sentence cache) it is the same data, and it trains to the
+same agent. Minari datasets live in a temporary MINARI_DATASETS_PATH; nothing is downloaded."""
+import numpy as np
+import pytest
+
+minari = pytest.importorskip("minari")
+
+from conftest import random_dataset  # noqa: E402
+from ltdt_jax import data as D  # noqa: E402
+from ltdt_jax import minari_io  # noqa: E402
+from ltdt_jax.config import ModelConfig, TrainConfig  # noqa: E402
+from ltdt_jax.generate import collect, write_language_datasets  # noqa: E402
+
+NAME = "ltdt/toy-pool_hf-v0"
+
+
+@pytest.fixture(autouse=True)
+def minari_root(tmp_path, monkeypatch):
+    root = tmp_path / "minari"
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))
+    return root
+
+
+@pytest.fixture(scope="module")
+def toy_dataset(tmp_path_factory, encoder):
+    trajectories = collect("toy", "rq1", range(12), progress=False)
+    out = tmp_path_factory.mktemp("toy-data")
+    return write_language_datasets(trajectories, "toy", ["pool_hf"], out, encoder,
+                                   extra_meta={"task_set": "rq1"})["pool_hf"]
+
+
+def same_data(a: D.Dataset, b: D.Dataset) -> None:
+    for field in ("states", "actions", "rewards", "valid"):
+        np.testing.assert_array_equal(getattr(a, field), getattr(b, field), err_msg=field)
+    v = a.valid
+    # Sentence tables may be laid out differently; every step's embedding must be the same.
+    np.testing.assert_array_equal(a.lang_table[a.lang_ids][v], b.lang_table[b.lang_ids][v])
+    np.testing.assert_array_equal(a.task_table[a.task_ids], b.task_table[b.task_ids])
+    assert [a.sentences[i] for i in a.lang_ids[v]] == [b.sentences[i] for i in b.lang_ids[v]]
+    silence = [d.lang_table[int(d.meta["silence_id"])] for d in (a, b)]
+    np.testing.assert_array_equal(*silence)
+    np.testing.assert_allclose(a.state_mean, b.state_mean)
+    np.testing.assert_allclose(a.state_std, b.state_std)
+
+
+def test_export_is_a_minari_dataset_with_text_in_its_observations(toy_dataset, minari_root, capsys):
+    D.main(["export", str(toy_dataset), "--minari", NAME])
+    assert "12 episodes" in capsys.readouterr().out
+    files = list((minari_root / NAME).rglob("*.hdf5"))
+    assert files and all(f.stat().st_size > 0 for f in files)
+
+    original = D.load_dataset(toy_dataset)
+    loaded = minari.load_dataset(NAME)
+    assert loaded.total_episodes == 12 and loaded.total_steps == int(original.valid.sum())
+    assert set(loaded.observation_space.spaces) == {"state", "task", "feedback"}
+    assert loaded.env_spec.id == "ltdt/Toy-v0"
+    for i, episode in enumerate(loaded.iterate_episodes()):
+        L = int(original.lengths[i])
+        obs = episode.observations
+        assert len(episode) == L and len(obs["state"]) == L + 1  # Minari keeps the final observation
+        np.testing.assert_array_equal(obs["state"][:L], original.states[i, :L])
+        np.testing.assert_array_equal(episode.actions, original.actions[i, :L, 0])
+        np.testing.assert_array_equal(episode.rewards, original.rewards[i, :L])
+        assert list(obs["feedback"][:L]) == [original.sentences[j] for j in original.lang_ids[i, :L]]
+        assert set(obs["task"]) == {original.tasks[original.task_ids[i]]}
+        assert episode.terminations[-1] == (original.rewards[i, L - 1] != 0) != episode.truncations[-1]
+        assert loaded.observation_space.contains({k: v[0] for k, v in obs.items()})
+    assert minari_io.minari_meta(loaded)["language_setting"] == "pool_hf"
+    with pytest.raises(SystemExit, match="already exists"):  # and the first one is kept
+        D.main(["export", str(toy_dataset), "--minari", NAME])
+    assert minari.load_dataset(NAME).total_episodes == 12
+
+
+def test_round_trip_gives_the_same_data_and_the_same_agent(toy_dataset, encoder, tmp_path):
+    from ltdt_jax.train import train
+
+    minari_io.to_minari(toy_dataset, NAME)
+    original = D.load_dataset(toy_dataset)
+    back = minari_io.from_minari(NAME, encoder)
+    same_data(original, back)
+    assert back.meta["source"] == {"minari": NAME, "episodes": 12, "of": 12}
+    assert back.meta["trajectory_seeds"] == original.meta["trajectory_seeds"]
+    first = minari_io.from_minari(NAME, encoder, num=5)
+    assert first.num_trajectories == 5 and first.meta["trajectory_seeds"] == list(range(5))
+
+    model = ModelConfig(state_shape=(2,), action_heads=(4,), lang_dim=encoder.dim, embed_dim=16, n_layers=1,
+                        n_heads=1, context_len=3, max_timestep=16, dropout=0.1)
+    steps = TrainConfig(batch_size=8, learning_rate=3e-3, warmup_steps=2, num_steps=4, steps_per_call=4,
+                        checkpoint_every=4)
+    a = train(model, steps, original, tmp_path / "a", seeds=(0,), progress=False, tensorboard=False)
+    b = train(model, steps, back, tmp_path / "b", seeds=(0,), progress=False, tensorboard=False)
+    np.testing.assert_array_equal(a.final_loss, b.final_loss)
+
+
+def test_text_observations_travel_too(encoder, tmp_path):
+    """ALFWorld-shaped data: the text observation of each step is a field of its own."""
+    pytest.importorskip("textworld")
+    from envs.alfworld import ACTION_HEADS, data
+
+    try:
+        data.find_data_root()
+    except data.NoGamesError as err:
+        pytest.skip(str(err))
+    ds = random_dataset(num_traj=4, max_len=5, state_shape=(3,), action_heads=ACTION_HEADS, lang_dim=encoder.dim)
+    rows = len(ds.sentences)
+    texts = ["You are in the middle of a room.", "You arrive at countertop 1.", "Nothing happens."]
+    ds.lang_table = np.concatenate([ds.lang_table, encoder.encode(texts)])
+    ds.sentences = ds.sentences + texts
+    ds.obs_text_ids = np.where(ds.valid, rows + np.arange(ds.max_length)[None] % 3, 0).astype(np.int32)
+    ds.meta = {"env": "alfworld", "task_set": "rq1", "language_setting": "pool_hf", "combine": "join",
+               "generator": {"env_kwargs": {"split": "train"}}}
+    path = D.write_dataset(ds, tmp_path / "alfworld")
+    loaded = minari_io.to_minari(path, "ltdt/alfworld-test-v0")
+    assert "observation_text" in loaded.observation_space.spaces
+    back = minari_io.from_minari("ltdt/alfworld-test-v0", encoder)
+    v = ds.valid
+    assert [back.sentences[i] for i in back.obs_text_ids[v]] == [ds.sentences[i] for i in ds.obs_text_ids[v]]
+    np.testing.assert_array_equal(back.lang_table[back.obs_text_ids][v], ds.lang_table[ds.obs_text_ids][v])
+    np.testing.assert_array_equal(back.actions, ds.actions)
+
+
+def test_mean_combined_dataset_is_refused(tmp_path):
+    ds = random_dataset()
+    ds.meta = {"env": "toy", "task_set": "rq1", "language_setting": "pool_hf", "combine": "mean"}
+    path = D.write_dataset(ds, tmp_path / "mean")
+    with pytest.raises(D.DatasetError, match="combine"):
+        minari_io.to_minari(path, "ltdt/mean-v0")
+
+
+def test_from_minari_flag_refuses_bad_names_before_any_work(toy_dataset, tmp_path, capsys):
+    from experiments import rq1
+
+    minari_io.to_minari(toy_dataset, NAME)
+    base = ["--env", "toy", "--run-dir", str(tmp_path / "run"), "--no-progress"]
+    for argv, message in (
+        (["--from-minari", "ltdt/nothing-v0"], "not found"),
+        (["--env", "messenger", "--from-minari", NAME], "another environment"),
+    ):
+        with pytest.raises(SystemExit):
+            rq1.main([*base, *argv])
+        assert message in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # the default settings ask for languages the dataset does not hold
+        rq1.main([*base, "--from-minari", NAME, "--train-steps", "1"])
+    assert "no dataset holds task set 'rq1' in language 'none'" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_experiment_trains_from_a_minari_dataset(toy_dataset, encoder, tmp_path):
+    import json
+
+    from experiments import rq1
+
+    minari_io.to_minari(toy_dataset, NAME)
+    run_dir = tmp_path / "run"
+    rq1.run(["--env", "toy", "--run-dir", str(run_dir), "--no-progress", "--from-minari", NAME, "--settings",
+             "pool_hf", "--train-steps", "20", "--eval-episodes", "2", "--seeds", "0"])
+    (used,) = (run_dir / "data").glob("minari-*/pool_hf")
+    same_data(D.load_dataset(toy_dataset), D.load_dataset(used))
+    assert [r["setting"] for r in json.loads((run_dir / "results.json").read_text())["rows"]] == ["pool_hf"]
