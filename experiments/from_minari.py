@@ -42,11 +42,16 @@ def datasets(ctx, task_set: str, num: int, settings: Sequence[str]) -> dict[str,
     held = [minari_io.describe(name) for name in ctx.args.from_minari]  # checked by check_names
     out = {}
     for setting in settings:
-        match = [h for h in held if h["task_set"] == task_set and h["language_setting"] == setting]
+        # As generation does, --train-silence applies to every setting but no language.
+        silence = 0.0 if setting == "none" else float(getattr(ctx.args, "train_silence", 0.0))
+        match = [h for h in held if h["task_set"] == task_set and h["language_setting"] == setting
+                 and h["train_silence"] == silence]
         if not match:
-            have = "; ".join(f"{h['id']}: task set {h['task_set']}, language {h['language_setting']}" for h in held)
-            raise UsageError(f"--from-minari: no dataset holds task set {task_set!r} in language {setting!r} "
-                             f"(given: {have}); export one, or choose the settings with --settings")
+            have = "; ".join(f"{h['id']}: task set {h['task_set']}, language {h['language_setting']}, "
+                             f"train silence {h['train_silence']:g}" for h in held)
+            raise UsageError(f"--from-minari: no dataset holds task set {task_set!r} in language {setting!r} with "
+                             f"train silence {silence:g} (given: {have}); export one, or choose the settings "
+                             "with --settings")
         source = match[0]
         n = min(num, source["episodes"])
         if n < num:

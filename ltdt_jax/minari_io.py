@@ -271,14 +271,14 @@ def from_minari(dataset_id: str, encoder, num: int | None = None, atlas: np.ndar
 
 def describe(dataset_id: str) -> dict[str, Any]:
     """What a Minari dataset holds, without reading its episodes: its id, episode count, and the
-    environment, task set and language setting it was exported with."""
+    environment, task set, language setting and training silence it was exported with."""
     import minari
 
     source = minari.load_dataset(dataset_id)
     meta = minari_meta(source)
     return {"id": dataset_id, "episodes": source.total_episodes, "env": meta.get("env"),
             "task_set": meta.get("task_set"), "language_setting": meta.get("language_setting"),
-            "data_file": _data_file(source)}
+            "train_silence": float(meta.get("train_silence", 0.0)), "data_file": _data_file(source)}
 
 
 def _data_file(source) -> Path:

@@ -145,6 +145,9 @@ def test_from_minari_flag_refuses_bad_names_before_any_work(toy_dataset, tmp_pat
     with pytest.raises(SystemExit):  # the default settings ask for languages the dataset does not hold
         rq1.main([*base, "--from-minari", NAME, "--train-steps", "1"])
     assert "no dataset holds task set 'rq1' in language 'none'" in capsys.readouterr().err
+    with pytest.raises(SystemExit):  # data exported without silence does not stand in for silenced data
+        rq1.main([*base, "--from-minari", NAME, "--settings", "pool_hf", "--train-silence", "0.5", "--train-steps", "1"])
+    assert "with train silence 0.5" in capsys.readouterr().err
 
 
 @pytest.mark.slow
