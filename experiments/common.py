@@ -31,6 +31,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from envs.registry import KNOWN_ENVS, get_spec
+from ltdt_jax import tblog
 
 PRESETS = ("smoke", "medium", "paper")
 PARALLEL_MODES = ("none", "data", "seeds", "auto")  # ltdt_jax.parallel.MODES (not imported: no JAX at parse time)
@@ -139,7 +140,13 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--eval-max-envs", type=int, default=128,
                    help="environments alive at once during evaluation (the episodes run in chunks; results "
                         "do not depend on it; 500 MetaWorld simulators take about 12 GB)")
+    p.add_argument("--from-minari", nargs="+", default=None, metavar="NAME",
+                   help="train from these Minari datasets (python -m ltdt_jax.data export ... --minari NAME) "
+                        "instead of generating data; each holds one task set in one language setting")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
+    p.add_argument("--no-tensorboard", action="store_true",
+                   help="no TensorBoard event files (by default each agent's training and evaluations are "
+                        "logged under agents/<agent>/tensorboard/; view with tensorboard --logdir runs/)")
     p.add_argument("--parallel", default="none", choices=PARALLEL_MODES,
                    help="training over every device (of every process): seeds spread over devices, the batch "
                         "split over them (data), both (auto), or one device (none); see ltdt_jax/parallel.py")
@@ -182,6 +189,10 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
     elif getattr(args, "num_processes", 1) != 1:
         raise UsageError("--num-processes above 1 needs --coordinator host:port (the address of process 0)")
     get_spec(args.env)  # imports the environment: a missing simulator fails here, before any work
+    if getattr(args, "from_minari", None):
+        from experiments.from_minari import check_names
+
+        check_names(args.from_minari, args.env)
 
 
 def run_dir_for(args, command: str) -> Path:
@@ -287,6 +298,10 @@ class Context:
 
     def datasets(self, task_set: str, num: int, settings: Sequence[str], seed_offset: int = 0) -> dict[str, Path]:
         """Datasets of ``num`` trajectories of ``task_set`` for each language setting (cached)."""
+        if self.args.from_minari:
+            from experiments import from_minari
+
+            return from_minari.datasets(self, task_set, num, settings)
         from ltdt_jax.data import load_dataset, write_dataset
         from ltdt_jax.generate import build_dataset
 
@@ -408,6 +423,7 @@ class Context:
         atlas = self.atlas() if model_cfg.state_encoder == "tiles" else None
         train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
               init_params=init_params, extra_meta={"agent": name}, progress=self.progress,
+              tensorboard=tblog.enabled(self.args),
               # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
               parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
         write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
@@ -449,6 +465,7 @@ class Context:
                   "episodes": report.episodes, "per_agent": report.per_agent, "overall": report.overall,
                   "teacher_stats": report.teacher_stats}
         write_json(out, result)
+        tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps, tblog.enabled(self.args))
         return result
 
 
