@@ -206,3 +206,30 @@ def test_train_silence_out_of_range_is_refused(tmp_path, capsys):
         rq1.main(["--env", "toy", "--run-dir", str(tmp_path / "r"), "--train-silence", "1.5"])
     assert exit_info.value.code == 2
     assert "--train-silence" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------------------------------
+# What the results files say
+
+
+def _row(runs, ci=0.3, se=0.05):
+    return {"setting": "none", "runs": runs, "episodes_per_run": 10, **{
+        f"{m}_{k}": v for m in ("return", "success", "path_weighted_return", "length")
+        for k, v in (("mean", 0.5), ("std", 0.1), ("ci95", ci), ("episode_se", se))}}
+
+
+def test_error_bars_are_a_ci_over_3_or_more_runs_and_the_episode_se_below():
+    errs, caption = common.error_bars([_row(5)], "success")
+    assert errs == [0.3] and "95% CI over 5 seeds" in caption
+    errs, caption = common.error_bars([_row(2)], "success")
+    assert errs == [0.05] and "standard error over episodes" in caption
+    text = common.summary_markdown("rq1", [_row(2)], {"env": "toy", "preset": "x"}, "success")
+    assert "0.500 ± 0.050" in text and "standard error over all episodes" in text
+
+
+def test_a_smoke_summary_says_whether_it_supports_a_conclusion():
+    plumbing = common.summary_markdown("rq1", [_row(2)], {"env": "homegrid", "preset": "smoke"}, "success")
+    assert common.SMOKE_PLUMBING in plumbing
+    measured = common.summary_markdown("rq1", [_row(2)], {"env": "messenger", "preset": "smoke"}, "success")
+    assert common.SMOKE_NOTES["messenger"] in measured and common.SMOKE_PLUMBING not in measured
+    assert "smoke" not in common.summary_markdown("rq1", [_row(5)], {"env": "homegrid", "preset": "medium"}, "success")
