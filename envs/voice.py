@@ -117,6 +117,14 @@ def overlaps(eval_sentences: Sequence[str], train_sentences: Sequence[str],
     return found
 
 
+EVAL_VOICE_FILE = "pool_eval_voice.json"
+
+
+def default_eval_voice_path(pool_path: str | Path) -> Path:
+    """Where an environment's evaluation pool in a different voice lies: beside its pool.json."""
+    return Path(pool_path).with_name(EVAL_VOICE_FILE)
+
+
 def pool_sentences(pool) -> list[str]:
     """Every sentence of a loaded pool: each template and all its paraphrases, every split."""
     out: list[str] = []

@@ -20,8 +20,10 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
+from envs.augment import add_word_noise, mix_parts, styled_pool
 from envs.base import Feedback
 from envs.language import SETTINGS, Pool, load_pool, realise
+from envs.voice import default_eval_voice_path, pool_sentences
 from envs.registry import get_spec
 from ltdt_jax.data import Dataset, tile_image_stats, vector_state_stats, write_dataset
 
@@ -173,6 +175,20 @@ def silenced_steps(seed: int, trajectory_seed: int, length: int, p: float) -> np
     return np.random.default_rng([seed, trajectory_seed, 15485863]).random(length) < p
 
 
+def voice_rng(seed: int, trajectory_seed: int, setting: str) -> np.random.Generator:
+    """The stream of the new-voice options (mixed parts, word noise) of one trajectory under one
+    setting: separate from ``language_rng``, so the options leave the paraphrase draws alone."""
+    return np.random.default_rng([seed, trajectory_seed, SETTINGS.index(setting), 3_000_017])
+
+
+def styles_pool(pool: Pool, env_name: str) -> tuple[Pool, int]:
+    """``envs.augment.styled_pool`` of ``pool``, its restylings decontaminated against the
+    environment's evaluation pool in a different voice (when it ships one)."""
+    voice = default_eval_voice_path(get_spec(env_name).pool_path)
+    avoid = pool_sentences(load_pool(voice)) if voice.is_file() else []
+    return styled_pool(pool, avoid)
+
+
 def build_dataset(
     trajectories: Sequence[Trajectory],
     env_name: str,
@@ -185,6 +201,9 @@ def build_dataset(
     atlas: np.ndarray | None = None,
     extra_meta: Mapping[str, Any] | None = None,
     train_silence: float = 0.0,
+    word_noise: float = 0.0,
+    mix_parts: bool = False,
+    pool_styles: bool = False,
 ) -> Dataset:
     """Realise one language setting for the trajectories and pack them as a ``Dataset``.
 
@@ -193,6 +212,12 @@ def build_dataset(
     Messenger code's way). ``train_silence``: each step's feedback is replaced by silence with
     this probability (``silenced_steps``; 0, the default, is the paper's Algorithm 1, feedback at
     every step), so that an agent meets in training the silence an online teacher keeps.
+
+    Options for generalising to a new voice (``envs.augment``; none changes the no-language
+    setting, and all are seeded by ``seed``): ``pool_styles`` samples the pool settings from a
+    train part extended by rule-made restylings (``styles_pool``); ``mix_parts`` words a step
+    with both parts in a drawn order and join; ``word_noise`` drops, swaps or misspells each
+    word with this probability. Applied in that order, before ``train_silence``.
     """
     spec = get_spec(env_name)
     pool = pool or load_pool(spec.pool_path)
@@ -200,6 +225,14 @@ def build_dataset(
         raise ValueError("no trajectories to build a dataset from")
     if not 0.0 <= train_silence <= 1.0:
         raise ValueError(f"train_silence={train_silence!r} must be a probability in [0, 1]")
+    if not 0.0 <= word_noise <= 1.0:
+        raise ValueError(f"word_noise={word_noise!r} must be a probability in [0, 1]")
+    if mix_parts and combine != "join":
+        raise ValueError("mix_parts words both parts as one text; it needs combine='join' (a mean of two "
+                         "embeddings has no order or join)")
+    styles_left_out = None
+    if pool_styles:
+        pool, styles_left_out = styles_pool(pool, env_name)
     N, T = len(trajectories), max(t.length for t in trajectories)
     first = trajectories[0]
     states = np.zeros((N, T, *first.states.shape[1:]), first.states.dtype)
@@ -208,12 +241,15 @@ def build_dataset(
     valid = np.zeros((N, T), bool)
     step_parts: list[tuple[str, str]] = []
     obs_texts: list[str] = []
-    silenced = 0
+    silenced = mixed = noised = words = 0
     for i, traj in enumerate(trajectories):
         L = traj.length
         states[i, :L], actions[i, :L], rewards[i, :L], valid[i, :L] = traj.states, traj.actions, traj.rewards, True
         rng = language_rng(seed, traj.seed, setting)
         parts = [realise(pool, h, f, setting, rng, split="train") for h, f in zip(traj.hindsight, traj.foresight)]
+        if mix_parts or word_noise > 0:
+            parts, counts = _new_voice(parts, voice_rng(seed, traj.seed, setting), mix_parts, word_noise)
+            mixed, noised, words = mixed + counts[0], noised + counts[1], words + counts[2]
         silent = silenced_steps(seed, traj.seed, L, train_silence)
         step_parts.extend(SILENCE if quiet else p for p, quiet in zip(parts, silent))
         silenced += int(silent.sum())
@@ -258,6 +294,12 @@ def build_dataset(
         "silence_id": 0,
         "train_silence": float(train_silence),
         "silenced_step_fraction": float(silenced / valid.sum()),
+        "word_noise": float(word_noise),
+        "noised_word_fraction": float(noised / words) if words else 0.0,
+        "mix_parts": bool(mix_parts),
+        "mixed_step_fraction": float(mixed / valid.sum()),
+        "pool_styles": bool(pool_styles),
+        "pool_styles_left_out": styles_left_out,
         "trajectory_seeds": [t.seed for t in trajectories],
         "expert_lengths": [t.expert_length for t in trajectories],
         "success_rate": float(np.mean([t.success for t in trajectories])),
@@ -268,6 +310,26 @@ def build_dataset(
                    task_table=task_table, lang_ids=lang_ids, lang_table=lang_table, state_mean=mean,
                    state_std=std, sentences=sentences, tasks=tasks, meta=meta, obs_text_ids=obs_text_ids,
                    image_mean=image_mean, image_std=image_std)
+
+
+def _new_voice(parts: list[tuple[str, str]], rng: np.random.Generator, mix: bool, noise: float):
+    """``mix_parts`` then ``add_word_noise`` on each step's (hindsight, foresight) texts;
+    returns the texts and (steps mixed, words changed, words seen)."""
+    out, mixed, noised, words = [], 0, 0, 0
+    for h, f in parts:
+        if mix and h and f:
+            h, f = mix_parts(h, f, rng)
+            mixed += 1
+        if noise > 0:
+            texts = []
+            for text in (h, f):
+                words += len(text.split())
+                text, changed = add_word_noise(text, noise, rng)
+                noised += changed
+                texts.append(text)
+            h, f = texts
+        out.append((h, f))
+    return out, (mixed, noised, words)
 
 
 def write_language_datasets(
