@@ -155,7 +155,24 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                         "command in each, with the same --run-dir on a shared file system (README)")
     p.add_argument("--num-processes", type=int, default=1, help="processes in a multi-process run (with --coordinator)")
     p.add_argument("--process-id", type=int, default=0, help="this process's index in [0, --num-processes)")
+    add_voice_args(p)
     return p
+
+
+def add_voice_args(p: argparse.ArgumentParser) -> None:
+    """The evaluation wording (--eval-pool) and the training options for a new voice."""
+    p.add_argument("--eval-pool", type=Path, default=None, metavar="FILE",
+                   help="word the evaluation teachers' feedback from the test split of this pool file (e.g. "
+                        "envs/<env>/pool_eval_voice.json) instead of the training pool's test split")
+    p.add_argument("--word-noise", type=float, default=0.0, metavar="P",
+                   help="each word of a training sentence is dropped, swapped with its neighbour or misspelt "
+                        "with probability P (0: the paper's clean sentences)")
+    p.add_argument("--mix-parts", action="store_true",
+                   help="word a training step with both hindsight and foresight in a varied order and join, or "
+                        "as one merged sentence (needs --combine join)")
+    p.add_argument("--pool-styles", action="store_true",
+                   help="sample pool settings from a train split extended by rule-made restylings (terse, casual, "
+                        "question, indirect; envs/augment.py)")
 
 
 def add_teacher_args(p: argparse.ArgumentParser, default: str = "simulated-human") -> None:
@@ -193,6 +210,41 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
         from experiments.from_minari import check_names
 
         check_names(args.from_minari, args.env)
+    check_voice_args(args)
+
+
+def check_voice_args(args) -> None:
+    """--eval-pool names a pool that loads and words every template of the training pool;
+    --word-noise is a probability; --mix-parts needs --combine join."""
+    if getattr(args, "eval_pool", None) is not None:
+        check_eval_pool_file(args.eval_pool, args, "--eval-pool")
+    noise = getattr(args, "word_noise", 0.0)
+    if not 0.0 <= noise <= 1.0:
+        raise UsageError(f"--word-noise must be a probability in [0, 1], got {noise}")
+    if getattr(args, "mix_parts", False) and args.combine != "join":
+        raise UsageError("--mix-parts words both parts as one text: it needs --combine join")
+
+
+def check_eval_pool_file(path: Path, args, flag: str) -> None:
+    """A pool file an evaluation teacher can word this environment's feedback from: it loads
+    (``envs.language.load_pool``), has a test split, and has every template key of the training
+    pool with the same slots."""
+    from envs.language import PoolError, load_pool
+
+    try:
+        pool = load_pool(path)
+        train = load_pool(args.pool or get_spec(args.env).pool_path)
+    except PoolError as err:
+        raise UsageError(f"{flag}: {err}") from None
+    if pool.split["test"] <= 0:
+        raise UsageError(f"{flag} {path}: its split gives the test part nothing; evaluation words from the test part")
+    missing = sorted(set(train.templates) - set(pool.templates))
+    if missing:
+        raise UsageError(f"{flag} {path}: no template for key(s) {missing} of the {args.env} pool")
+    for key, t in train.templates.items():
+        if pool.templates[key].slots != t.slots:
+            raise UsageError(f"{flag} {path}: template {key!r} has slots {sorted(pool.templates[key].slots)}, "
+                             f"the {args.env} pool {sorted(t.slots)}")
 
 
 def run_dir_for(args, command: str) -> Path:
@@ -270,6 +322,8 @@ class Context:
 
         self.pool_path = Path(args.pool) if args.pool else self.spec.pool_path
         self.pool = load_pool(self.pool_path)
+        self.eval_pool_path = Path(getattr(args, "eval_pool", None) or self.pool_path)  # --eval-pool
+        self.eval_pool = self.pool if self.eval_pool_path == self.pool_path else load_pool(self.eval_pool_path)
 
     @property
     def encoder(self):
@@ -284,7 +338,14 @@ class Context:
         a = self.args
         evaluated = {t: self.spec.eval_task_set(t, not a.no_disturbances) for t in self.spec.eval_tasks}
         return {"eval_task_sets": evaluated, "train_silence": a.train_silence, "pad_language": a.pad_language,
-                "readout": a.readout}
+                "readout": a.readout, **self.voice_protocol()}
+
+    def voice_protocol(self) -> dict:
+        """Which pool worded the evaluation, and the training options for a new voice."""
+        a = self.args
+        return {"eval_pool": str(self.eval_pool_path), "eval_pool_digest": file_digest(self.eval_pool_path),
+                "word_noise": getattr(a, "word_noise", 0.0), "mix_parts": getattr(a, "mix_parts", False),
+                "pool_styles": getattr(a, "pool_styles", False)}
 
     def log(self, msg: str) -> None:
         print(f"[{self.command}] {msg}", file=sys.stderr, flush=True)
@@ -294,7 +355,21 @@ class Context:
         """A setting's dataset folder: ``--train-silence`` names its own, except for no language,
         whose data silence leaves as it is (so its agent is shared)."""
         p = self.args.train_silence
-        return setting if p == 0 or setting == "none" else f"{setting}-silence{p:g}"
+        return (setting if p == 0 or setting == "none" else f"{setting}-silence{p:g}") + self.voice_suffix(setting)
+
+    def language_options(self, setting: str) -> dict:
+        """``build_dataset``'s new-voice options for a setting: each only where it changes the
+        language (none never; --mix-parts where both parts are said; --pool-styles pool settings)."""
+        a, parts = self.args, setting.split("_")[-1]
+        return {"word_noise": 0.0 if setting == "none" else getattr(a, "word_noise", 0.0),
+                "mix_parts": getattr(a, "mix_parts", False) and parts == "hf",
+                "pool_styles": getattr(a, "pool_styles", False) and setting.startswith("pool_")}
+
+    def voice_suffix(self, setting: str) -> str:
+        """The part of a setting's dataset folder that names its new-voice options ("" for none)."""
+        o = self.language_options(setting)
+        return ((f"-noise{o['word_noise']:g}" if o["word_noise"] else "") + ("-mixed" if o["mix_parts"] else "")
+                + ("-styles" if o["pool_styles"] else ""))
 
     def datasets(self, task_set: str, num: int, settings: Sequence[str], seed_offset: int = 0) -> dict[str, Path]:
         """Datasets of ``num`` trajectories of ``task_set`` for each language setting (cached)."""
@@ -324,7 +399,7 @@ class Context:
             for s in wanted:
                 dataset = build_dataset(
                     trajectories, env, s, self.encoder, pool=self.pool, combine=self.args.combine, atlas=atlas,
-                    train_silence=0.0 if s == "none" else self.args.train_silence,
+                    train_silence=0.0 if s == "none" else self.args.train_silence, **self.language_options(s),
                     extra_meta={"task_set": task_set, "generator": key_fields,
                                 "kept_only_successful": env in KEEP_SUCCESSFUL_ONLY})
                 write_dataset(dataset, root / dirs[s], overwrite=True)
@@ -430,24 +505,33 @@ class Context:
         return agent_dir
 
     # -- evaluation ----------------------------------------------------------------------------
-    def teacher(self, name: str, **options):
+    def teacher(self, name: str, eval_pool: Path | None = None, **options):
+        """The evaluation teacher ``name``, wording from the test split of ``eval_pool`` (default:
+        --eval-pool, else the training pool)."""
+        from envs.language import load_pool
         from ltdt_jax.teachers import make_teacher
 
         if name == "llm":
             a = self.args
             options = dict(dict(base_url=a.llm_base_url, model=a.llm_model, api_key_env=a.llm_api_key_env), **options)
-        return make_teacher(name, self.spec, pool=self.pool, **options)
+        pool = self.eval_pool if eval_pool is None or Path(eval_pool) == self.eval_pool_path else load_pool(eval_pool)
+        return make_teacher(name, self.spec, pool=pool, **options)
 
     def evaluation(self, agent_dir: Path, task_set: str, teacher: str, teacher_options: Mapping | None = None,
-                   eval_offset: int = EVAL_SEED_OFFSET) -> dict:
-        """Per-episode results of every seed's agent with one teacher (cached by key)."""
+                   eval_offset: int = EVAL_SEED_OFFSET, eval_pool: Path | None = None) -> dict:
+        """Per-episode results of every seed's agent with one teacher (cached by key), worded from
+        the test split of ``eval_pool`` (default: --eval-pool, else the training pool)."""
         from ltdt_jax.checkpoint import load_agent
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
         options = dict(teacher_options or {})
         task_set = self.spec.eval_task_set(task_set, disturbances=not self.args.no_disturbances)
-        key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": options,
-                      "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder})
+        eval_pool = Path(eval_pool) if eval_pool is not None else self.eval_pool_path
+        key_fields = {"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": options,
+                      "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder}
+        if eval_pool != self.pool_path:  # the training pool is in the agent's name already; old keys stay valid
+            key_fields["eval_pool"] = file_digest(eval_pool)
+        key = digest(key_fields)
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
         if out.is_file():
             return json.loads(out.read_text())
@@ -456,13 +540,13 @@ class Context:
         seeds = [eval_offset + i for i in range(self.eval_episodes)]
         report = evaluate(
             self.args.env, ModelPolicy(model_cfg, params, stats), seeds, self.encoder,
-            teacher=self.teacher(teacher, **options), env_kwargs=env_kwargs,
+            teacher=self.teacher(teacher, eval_pool=eval_pool, **options), env_kwargs=env_kwargs,
             target_return=train_cfg.target_return, return_scale=train_cfg.return_scale,
             context_len=model_cfg.context_len, combine=self.args.combine, progress=self.progress,
             max_envs=self.args.eval_max_envs,
         )
         result = {"agent": agent_dir.name, "teacher": teacher, "teacher_options": options, "task_set": task_set,
-                  "episodes": report.episodes, "per_agent": report.per_agent, "overall": report.overall,
+                  "eval_pool": str(eval_pool), "episodes": report.episodes, "per_agent": report.per_agent, "overall": report.overall,
                   "teacher_stats": report.teacher_stats}
         write_json(out, result)
         tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps, tblog.enabled(self.args))
