@@ -5,17 +5,33 @@ template F, template H+F, pool H+F), trains one agent per setting and seed, and 
 them with the same online teacher on held-out episode seeds.
 
     python -m experiments.rq1 --env messenger --preset smoke
+    python -m experiments.rq1 --env messenger --preset smoke --voice-pool default
+
+``--voice-pool FILE|default`` evaluates every agent a second time with the teacher wording from
+that pool (``default``: ``envs/<env>/pool_eval_voice.json``, a different writer's voice) and
+reports the robustness fraction of each language setting: its gain in success over the
+no-language agent under the new voice, divided by the same gain under the pool's own test split.
 """
 from __future__ import annotations
 
-from experiments.common import (RQ1_SETTINGS, Context, Results, UsageError, add_teacher_args, bar_figure,
-                                base_parser, check_common, main_guard)
+from pathlib import Path
+
+import numpy as np
+
+from experiments.common import (LABELS, MIN_RUNS_FOR_CI, RQ1_SETTINGS, Context, Results, UsageError,
+                                add_teacher_args, bar_figure, base_parser, check_common, check_eval_pool_file,
+                                file_digest, main_guard, write_atomic, write_json)
+
+OWN, VOICE = "own split", "new voice"  # the "wording" label of a row under --voice-pool
 
 
 def parse(argv=None):
     p = base_parser(__doc__.splitlines()[0])
     add_teacher_args(p)
     p.add_argument("--settings", nargs="+", default=list(RQ1_SETTINGS), help="training-language settings to compare")
+    p.add_argument("--voice-pool", default=None, metavar="FILE|default",
+                   help="also evaluate every agent with feedback worded from this pool's test split (default: "
+                        "envs/<env>/pool_eval_voice.json) and report each setting's robustness fraction")
     args = p.parse_args(argv)
     check_common(args)
     from envs.language import SETTINGS
@@ -23,7 +39,22 @@ def parse(argv=None):
     bad = [s for s in args.settings if s not in SETTINGS]
     if bad:
         raise UsageError(f"unknown language setting(s) {bad}; choose from {', '.join(SETTINGS)}")
+    if args.voice_pool is not None:
+        args.voice_pool = voice_pool_path(args)
+        check_eval_pool_file(args.voice_pool, args, "--voice-pool")
+        if "none" not in args.settings or len(args.settings) < 2:
+            raise UsageError("--voice-pool measures gains over the no-language agent: --settings needs none "
+                             "and at least one language setting")
     return args
+
+
+def voice_pool_path(args) -> Path:
+    if args.voice_pool == "default":
+        from envs.registry import get_spec
+        from envs.voice import default_eval_voice_path
+
+        return default_eval_voice_path(get_spec(args.env).pool_path)
+    return Path(args.voice_pool)
 
 
 def run(argv=None) -> dict:
@@ -32,13 +63,111 @@ def run(argv=None) -> dict:
     num = args.trajectories or ctx.sizes.rq1_trajectories
     datasets = ctx.datasets("rq1", num, args.settings)
     results = Results(ctx)
+    agents, own, voice = {}, {}, {}
     for setting in args.settings:
-        agent = ctx.agent(f"rq1-{setting}", datasets[setting])
-        results.add({"setting": setting, "teacher": args.teacher}, ctx.evaluation(agent, "rq1", args.teacher))
+        agents[setting] = agent = ctx.agent(f"rq1-{setting}", datasets[setting])
+        own[setting] = ctx.evaluation(agent, "rq1", args.teacher)
+        wording = {"wording": OWN} if args.voice_pool else {}
+        results.add({"setting": setting, "teacher": args.teacher, **wording}, own[setting])
+    if args.voice_pool:
+        for setting in args.settings:
+            voice[setting] = ctx.evaluation(agents[setting], "rq1", args.teacher, eval_pool=args.voice_pool)
+            results.add({"setting": setting, "teacher": args.teacher, "wording": VOICE}, voice[setting])
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes, "teacher": args.teacher}
-    return results.write(meta, bar_figure(results.rows, "setting", "success",
-                                          f"RQ1 {args.env}: seen tasks ({args.teacher} teacher)"))
+    label = (lambda r: f"{LABELS[r['setting']]}\n({r['wording']})") if args.voice_pool else "setting"
+    out = results.write(meta, bar_figure(results.rows, label, "success",
+                                         f"RQ1 {args.env}: seen tasks ({args.teacher} teacher)"))
+    if args.voice_pool:
+        out["robustness"] = write_robustness(ctx, robustness(own, voice), args.voice_pool)
+    return out
+
+
+# ---------------------------------------------------------------------------------------------
+# The robustness measure
+
+
+def _per_seed_success(evaluation) -> np.ndarray:
+    return np.array([a["success"] for a in evaluation["per_agent"]], float)
+
+
+def _fraction(gain_voice: float, gain_own: float) -> float | None:
+    """gain under the new voice / gain under the own split; None ("undefined") when the own
+    gain is not positive (no gain to keep)."""
+    return float(gain_voice / gain_own) if gain_own > 0 else None
+
+
+def robustness(own: dict, voice: dict) -> dict:
+    """Per setting: success (mean, ci95, per seed) under the own test split and the new voice,
+    and for each language setting the gains over ``none`` (per seed, paired by seed index) and
+    the robustness fraction, from the mean gains and per seed (None where undefined), with the
+    mean ± ci95 of the per-seed fractions when every seed's is defined and there are at least
+    ``MIN_RUNS_FOR_CI`` seeds."""
+    from ltdt_jax.evaluate import summarise
+
+    base_own, base_voice = _per_seed_success(own["none"]), _per_seed_success(voice["none"])
+    out = {}
+    for setting in own:
+        s_own, s_voice = _per_seed_success(own[setting]), _per_seed_success(voice[setting])
+        entry = {"success_own": summarise(s_own), "success_voice": summarise(s_voice),
+                 "success_own_per_seed": s_own.tolist(), "success_voice_per_seed": s_voice.tolist()}
+        if setting != "none":
+            g_own, g_voice = s_own - base_own, s_voice - base_voice
+            per_seed = [_fraction(v, o) for v, o in zip(g_voice, g_own)]
+            entry.update(gain_own=summarise(g_own), gain_voice=summarise(g_voice),
+                         gain_own_per_seed=g_own.tolist(), gain_voice_per_seed=g_voice.tolist(),
+                         fraction=_fraction(float(g_voice.mean()), float(g_own.mean())),
+                         fraction_per_seed=per_seed, fraction_seed_mean=None, fraction_seed_ci95=None)
+            if all(f is not None for f in per_seed) and len(per_seed) >= MIN_RUNS_FOR_CI:
+                s = summarise(per_seed)
+                entry.update(fraction_seed_mean=s["mean"], fraction_seed_ci95=s["ci95"])
+        out[setting] = entry
+    return out
+
+
+def _num(x: float | None, ci: float | None = None) -> str:
+    if x is None:
+        return "undefined"
+    return f"{x:.3f}" + (f" ± {ci:.3f}" if ci is not None and np.isfinite(ci) else "")
+
+
+def robustness_markdown(measure: dict, voice_pool: Path) -> str:
+    lines = [f"## Robustness to a new voice ({voice_pool})", "",
+             "| setting | success, own test split | success, new voice | gain over none, own | "
+             "gain over none, new voice | robustness fraction | per seed | seed mean ± CI |",
+             "|---|---|---|---|---|---|---|---|"]
+    for setting, e in measure.items():
+        cells = [setting, _num(e["success_own"]["mean"], e["success_own"]["ci95"]),
+                 _num(e["success_voice"]["mean"], e["success_voice"]["ci95"])]
+        if setting == "none":
+            cells += ["", "", "", "", ""]
+        else:
+            cells += [_num(e["gain_own"]["mean"], e["gain_own"]["ci95"]),
+                      _num(e["gain_voice"]["mean"], e["gain_voice"]["ci95"]), _num(e["fraction"]),
+                      ", ".join(_num(f) for f in e["fraction_per_seed"]),
+                      _num(e["fraction_seed_mean"], e["fraction_seed_ci95"]) if e["fraction_seed_mean"] is not None
+                      else "n/a"]
+        lines.append("| " + " | ".join(cells) + " |")
+    lines += ["", "Robustness fraction = (success(setting) - success(none)) under the new voice / the same gain "
+              "under the own test split, from the mean gains over seeds; undefined where the own-split gain is "
+              f"not positive. The seed mean ± 95% CI needs every seed's fraction defined and at least "
+              f"{MIN_RUNS_FOR_CI} seeds.", ""]
+    return "\n".join(lines)
+
+
+def write_robustness(ctx: Context, measure: dict, voice_pool: Path) -> dict:
+    """The measure into results.json (``robustness``, ``voice_pool``), summary.md and stdout."""
+    import json
+
+    results_path = ctx.run_dir / "results.json"
+    results = json.loads(results_path.read_text())
+    results.update(voice_pool=str(voice_pool), voice_pool_digest=file_digest(voice_pool), robustness=measure)
+    write_json(results_path, results)
+    text = robustness_markdown(measure, voice_pool)
+    summary = ctx.run_dir / "summary.md"
+    write_atomic(summary, summary.read_text() + "\n" + text)
+    print(text)
+    return measure
 
 
 def main(argv=None):
