@@ -265,7 +265,8 @@ _LETTERS = "abcdefghijklmnopqrstuvwxyz"
 
 def misspell(word: str, rng: np.random.Generator) -> str:
     """One character edit on the letters of ``word``: delete, insert, substitute or swap two
-    neighbours; a word of fewer than two letters gets a substitution or an insertion."""
+    different neighbouring letters; a word of fewer than two letters gets a substitution or an
+    insertion."""
     letters = [i for i, c in enumerate(word) if c.isalpha()]
     if not letters:
         return word
@@ -277,11 +278,17 @@ def misspell(word: str, rng: np.random.Generator) -> str:
     if op == 1:  # insert
         return word[:i] + new + word[i:]
     if op == 2:  # substitute (by a different letter)
-        new = new if new != word[i].lower() else _LETTERS[(_LETTERS.index(new) + 1) % 26]
-        return word[:i] + new + word[i + 1:]
-    j = letters[letters.index(i) + 1] if i != letters[-1] else letters[letters.index(i) - 1]
-    a, b = sorted((i, j))
-    return word[:a] + word[b] + word[a + 1:b] + word[a] + word[b + 1:]
+        return misspell_substitute(word, i, new)
+    pairs = [k for k in letters if k + 1 < len(word) and word[k + 1].isalpha() and word[k] != word[k + 1]]
+    if not pairs:  # nothing to swap ("it's", "ee"): substitute instead
+        return misspell_substitute(word, i, new)
+    a = pairs[int(rng.integers(len(pairs)))]
+    return word[:a] + word[a + 1] + word[a] + word[a + 2:]
+
+
+def misspell_substitute(word: str, i: int, new: str) -> str:
+    new = new if new != word[i].lower() else _LETTERS[(_LETTERS.index(new) + 1) % 26]
+    return word[:i] + new + word[i + 1:]
 
 
 def add_word_noise(text: str, p: float, rng: np.random.Generator) -> tuple[str, int]:

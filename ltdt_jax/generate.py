@@ -20,11 +20,11 @@ from typing import Any, Iterable, Mapping, Sequence
 
 import numpy as np
 
-from envs.augment import add_word_noise, mix_parts, styled_pool
+from envs import augment
 from envs.base import Feedback
 from envs.language import SETTINGS, Pool, load_pool, realise
-from envs.voice import default_eval_voice_path, pool_sentences
 from envs.registry import get_spec
+from envs.voice import default_eval_voice_path, pool_sentences
 from ltdt_jax.data import Dataset, tile_image_stats, vector_state_stats, write_dataset
 
 
@@ -186,7 +186,7 @@ def styles_pool(pool: Pool, env_name: str) -> tuple[Pool, int]:
     environment's evaluation pool in a different voice (when it ships one)."""
     voice = default_eval_voice_path(get_spec(env_name).pool_path)
     avoid = pool_sentences(load_pool(voice)) if voice.is_file() else []
-    return styled_pool(pool, avoid)
+    return augment.styled_pool(pool, avoid)
 
 
 def build_dataset(
@@ -318,13 +318,13 @@ def _new_voice(parts: list[tuple[str, str]], rng: np.random.Generator, mix: bool
     out, mixed, noised, words = [], 0, 0, 0
     for h, f in parts:
         if mix and h and f:
-            h, f = mix_parts(h, f, rng)
+            h, f = augment.mix_parts(h, f, rng)
             mixed += 1
         if noise > 0:
             texts = []
             for text in (h, f):
                 words += len(text.split())
-                text, changed = add_word_noise(text, noise, rng)
+                text, changed = augment.add_word_noise(text, noise, rng)
                 noised += changed
                 texts.append(text)
             h, f = texts
