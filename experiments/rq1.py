@@ -91,6 +91,13 @@ def _per_seed_success(evaluation) -> np.ndarray:
     return np.array([a["success"] for a in evaluation["per_agent"]], float)
 
 
+def _episode_se(evaluation) -> float:
+    """Standard error of the success rate over all episodes (the error shown below
+    ``MIN_RUNS_FOR_CI`` runs, as the summary table does)."""
+    x = np.array([e["success"] for e in evaluation.get("episodes", [])], float)
+    return float(x.std(ddof=1) / np.sqrt(len(x))) if len(x) > 1 else float("nan")
+
+
 def _fraction(gain_voice: float, gain_own: float) -> float | None:
     """gain under the new voice / gain under the own split; None ("undefined") when the own
     gain is not positive (no gain to keep)."""
@@ -110,7 +117,9 @@ def robustness(own: dict, voice: dict) -> dict:
     for setting in own:
         s_own, s_voice = _per_seed_success(own[setting]), _per_seed_success(voice[setting])
         entry = {"success_own": summarise(s_own), "success_voice": summarise(s_voice),
-                 "success_own_per_seed": s_own.tolist(), "success_voice_per_seed": s_voice.tolist()}
+                 "success_own_per_seed": s_own.tolist(), "success_voice_per_seed": s_voice.tolist(),
+                 "success_own_episode_se": _episode_se(own[setting]),
+                 "success_voice_episode_se": _episode_se(voice[setting])}
         if setting != "none":
             g_own, g_voice = s_own - base_own, s_voice - base_voice
             per_seed = [_fraction(v, o) for v, o in zip(g_voice, g_own)]
@@ -136,22 +145,30 @@ def robustness_markdown(measure: dict, voice_pool: Path) -> str:
              "| setting | success, own test split | success, new voice | gain over none, own | "
              "gain over none, new voice | robustness fraction | per seed | seed mean ± CI |",
              "|---|---|---|---|---|---|---|---|"]
+    few_runs = min(e["success_own"]["n"] for e in measure.values()) < MIN_RUNS_FOR_CI
+
+    def success(e, wording):
+        return _num(e[f"success_{wording}"]["mean"],
+                    e[f"success_{wording}_episode_se"] if few_runs else e[f"success_{wording}"]["ci95"])
+
     for setting, e in measure.items():
-        cells = [setting, _num(e["success_own"]["mean"], e["success_own"]["ci95"]),
-                 _num(e["success_voice"]["mean"], e["success_voice"]["ci95"])]
+        cells = [setting, success(e, "own"), success(e, "voice")]
         if setting == "none":
             cells += ["", "", "", "", ""]
         else:
-            cells += [_num(e["gain_own"]["mean"], e["gain_own"]["ci95"]),
-                      _num(e["gain_voice"]["mean"], e["gain_voice"]["ci95"]), _num(e["fraction"]),
+            cells += [_num(e["gain_own"]["mean"], None if few_runs else e["gain_own"]["ci95"]),
+                      _num(e["gain_voice"]["mean"], None if few_runs else e["gain_voice"]["ci95"]),
+                      _num(e["fraction"]),
                       ", ".join(_num(f) for f in e["fraction_per_seed"]),
                       _num(e["fraction_seed_mean"], e["fraction_seed_ci95"]) if e["fraction_seed_mean"] is not None
                       else "n/a"]
         lines.append("| " + " | ".join(cells) + " |")
-    lines += ["", "Robustness fraction = (success(setting) - success(none)) under the new voice / the same gain "
-              "under the own test split, from the mean gains over seeds; undefined where the own-split gain is "
-              f"not positive. The seed mean ± 95% CI needs every seed's fraction defined and at least "
-              f"{MIN_RUNS_FOR_CI} seeds.", ""]
+    spread = ("± is the standard error of the success over all episodes (fewer than "
+              f"{MIN_RUNS_FOR_CI} runs)" if few_runs else "± is the 95% confidence half-width over runs")
+    lines += ["", f"Mean over runs (seeds); {spread}. Robustness fraction = (success(setting) - success(none)) under "
+              "the new voice / the same gain under the own test split, from the mean gains over seeds; undefined "
+              "where the own-split gain is not positive. The seed mean ± 95% CI needs every seed's fraction defined "
+              f"and at least {MIN_RUNS_FOR_CI} seeds.", ""]
     return "\n".join(lines)
 
 
