@@ -223,6 +223,10 @@ def check_voice_args(args) -> None:
         raise UsageError(f"--word-noise must be a probability in [0, 1], got {noise}")
     if getattr(args, "mix_parts", False) and args.combine != "join":
         raise UsageError("--mix-parts words both parts as one text: it needs --combine join")
+    if getattr(args, "from_minari", None) and (noise or getattr(args, "mix_parts", False)
+                                               or getattr(args, "pool_styles", False)):
+        raise UsageError("--word-noise/--mix-parts/--pool-styles act on data generation; a --from-minari "
+                         "dataset holds its worded text already")
 
 
 def check_eval_pool_file(path: Path, args, flag: str) -> None:
