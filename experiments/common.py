@@ -550,8 +550,8 @@ class Context:
             max_envs=self.args.eval_max_envs,
         )
         result = {"agent": agent_dir.name, "teacher": teacher, "teacher_options": options, "task_set": task_set,
-                  "eval_pool": str(eval_pool), "episodes": report.episodes, "per_agent": report.per_agent, "overall": report.overall,
-                  "teacher_stats": report.teacher_stats}
+                  "eval_pool": str(eval_pool), "episodes": report.episodes, "per_agent": report.per_agent,
+                  "overall": report.overall, "teacher_stats": report.teacher_stats}
         write_json(out, result)
         tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps, tblog.enabled(self.args))
         return result
