@@ -150,9 +150,10 @@ class ExpertPolicy:
         self.num_agents = num_agents
 
     def __call__(self, context, infos: Sequence[Mapping]) -> np.ndarray:
-        # A finished episode has no expert action; its row is ignored by the evaluator.
-        return np.stack([np.atleast_1d(np.asarray(0 if i["expert_action"] is None else i["expert_action"]))
-                         for i in infos])
+        # A finished episode has no expert action; its row (zeros of a live row's shape) is ignored.
+        rows = [None if i["expert_action"] is None else np.atleast_1d(np.asarray(i["expert_action"])) for i in infos]
+        shape = next((r.shape for r in rows if r is not None), (1,))
+        return np.stack([np.zeros(shape, np.int64) if r is None else r for r in rows])
 
 
 class ContextBuffer:

@@ -144,3 +144,8 @@ def test_chunked_evaluation_equals_one_batch(encoder, max_envs):
     assert chunked.episodes == one.episodes
     assert chunked.teacher_stats == one.teacher_stats
     assert chunked.overall == one.overall
+
+
+def test_expert_policy_pads_finished_rows_of_multi_head_actions():
+    rows = ExpertPolicy(1)(None, [{"expert_action": np.array([3, 1])}, {"expert_action": None}])
+    assert rows.tolist() == [[3, 1], [0, 0]]
