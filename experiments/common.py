@@ -16,6 +16,7 @@ continues from its checkpoint.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import csv
 import dataclasses
 import hashlib
@@ -296,12 +297,51 @@ def file_digest(path: Path) -> str:
 # The stages
 
 
+PHASES = ("rollouts", "embedding", "compile", "training", "evaluation")
+
+
+class PhaseTimes:
+    """Wall seconds of a command by phase, summed over its stages (results.json's ``timings_s``).
+
+    Phases do not overlap: ``embedding`` is every call of the sentence encoder, wherever it
+    happens, and is taken out of the stage that made it; ``compile`` is the train chunks' first
+    calls less their steps at the later calls' rate (``ltdt_jax.train.TrainResult``); the
+    policy's compile is inside ``evaluation``; ``other`` is the rest (imports of environments,
+    realising the language, writing files)."""
+
+    def __init__(self, encoder_seconds: Callable[[], float]):
+        self.seconds = dict.fromkeys(PHASES, 0.0)
+        self.started = time.perf_counter()
+        self._encoder_seconds = encoder_seconds
+
+    @contextlib.contextmanager
+    def __call__(self, phase: str):
+        start, embedding = time.perf_counter(), self._encoder_seconds()
+        try:
+            yield
+        finally:
+            self.seconds[phase] += time.perf_counter() - start - (self._encoder_seconds() - embedding)
+
+    def summary(self) -> dict[str, float]:
+        seconds = dict(self.seconds, embedding=self._encoder_seconds())
+        total = time.perf_counter() - self.started
+        return {**{k: round(max(v, 0.0), 2) for k, v in seconds.items()},
+                "other": round(max(total - sum(seconds.values()), 0.0), 2), "total": round(total, 2)}
+
+    def report(self) -> dict[str, float]:
+        """The summary, also printed on stderr."""
+        s = self.summary()
+        print("time by phase: " + ", ".join(f"{k} {v:.1f} s" for k, v in s.items()), file=sys.stderr, flush=True)
+        return s
+
+
 class Context:
     """Everything a command shares: arguments, sizes, encoder, spec, run directory."""
 
     def __init__(self, args, command: str):
         self.args = args
         self.command = command
+        self.times = PhaseTimes(lambda: getattr(self._encoder, "seconds", 0.0))
         self.spec = get_spec(args.env)
         sizes = SIZES[(args.preset, args.env)]
         self.sizes = sizes
@@ -397,7 +437,8 @@ class Context:
         if wanted and self.other_process_writes():
             wanted = []
         if wanted:
-            trajectories = self._trajectories(root, task_set, num, seed_offset)
+            with self.times("rollouts"):
+                trajectories = self._trajectories(root, task_set, num, seed_offset)
             atlas = self.atlas()
             self.log(f"embedding language for {len(wanted)} setting(s) into {root}")
             for s in wanted:
@@ -500,11 +541,15 @@ class Context:
             _, _, init_params, _, _ = load_agent(init_from / "checkpoints")
         self.log(f"training {name} ({len(self.seeds)} seeds, {train_cfg.num_steps} steps) in {agent_dir}")
         atlas = self.atlas() if model_cfg.state_encoder == "tiles" else None
-        train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
-              init_params=init_params, extra_meta={"agent": name}, progress=self.progress,
-              tensorboard=tblog.enabled(self.args),
-              # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
-              parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
+        with self.times("training"):
+            result = train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
+                           init_params=init_params, extra_meta={"agent": name}, progress=self.progress,
+                           tensorboard=tblog.enabled(self.args),
+                           # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
+                           parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
+        compiling = getattr(result, "compile_seconds", 0.0)  # train's first chunk calls
+        self.times.seconds["training"] -= compiling
+        self.times.seconds["compile"] += compiling
         write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
         return agent_dir
 
@@ -542,13 +587,14 @@ class Context:
         model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
         env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}))
         seeds = [eval_offset + i for i in range(self.eval_episodes)]
-        report = evaluate(
-            self.args.env, ModelPolicy(model_cfg, params, stats), seeds, self.encoder,
-            teacher=self.teacher(teacher, eval_pool=eval_pool, **options), env_kwargs=env_kwargs,
-            target_return=train_cfg.target_return, return_scale=train_cfg.return_scale,
-            context_len=model_cfg.context_len, combine=self.args.combine, progress=self.progress,
-            max_envs=self.args.eval_max_envs,
-        )
+        with self.times("evaluation"):
+            report = evaluate(
+                self.args.env, ModelPolicy(model_cfg, params, stats), seeds, self.encoder,
+                teacher=self.teacher(teacher, eval_pool=eval_pool, **options), env_kwargs=env_kwargs,
+                target_return=train_cfg.target_return, return_scale=train_cfg.return_scale,
+                context_len=model_cfg.context_len, combine=self.args.combine, progress=self.progress,
+                max_envs=self.args.eval_max_envs,
+            )
         result = {"agent": agent_dir.name, "teacher": teacher, "teacher_options": options, "task_set": task_set,
                   "eval_pool": str(eval_pool), "episodes": report.episodes, "per_agent": report.per_agent,
                   "overall": report.overall, "teacher_stats": report.teacher_stats}
@@ -575,7 +621,7 @@ class Results:
     def write(self, meta: Mapping, figure: Callable[[Path], None] | None = None) -> dict:
         """Every results file, then the summary table on stdout; what ``run`` returns."""
         ctx = self.ctx
-        meta = {**meta, **ctx.protocol()}
+        meta = {**meta, **ctx.protocol(), "timings_s": ctx.times.report()}
         write_results(ctx.run_dir, ctx.command, self.rows, self.episodes, meta, figure)
         print((ctx.run_dir / "summary.md").read_text())
         return {"run_dir": ctx.run_dir, "rows": self.rows}

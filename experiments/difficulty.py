@@ -56,7 +56,7 @@ def run(argv=None) -> dict:
         fit = np.polyfit(x, y, 2).tolist() if np.ptp(x) > 0 else None
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes, "teacher": args.teacher, "quadratic_fit": fit,
-            "configurations": len(rows)}
+            "configurations": len(rows), "timings_s": ctx.times.report()}
     write_json(ctx.run_dir / "results.json", {"command": "difficulty", **meta, "rows": rows})
     _write_outputs(ctx.run_dir, rows, meta, fit, args.env)
     print((ctx.run_dir / "summary.md").read_text())

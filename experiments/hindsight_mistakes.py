@@ -232,7 +232,8 @@ def run(argv=None) -> dict:
     scores = {}
     for setting in SETTINGS:
         agent_dir = ctx.agent(f"rq1-{setting}", datasets[setting])
-        scores[setting] = score_agent(ctx, agent_dir, setting, probes, probe_key)
+        with ctx.times("evaluation"):
+            scores[setting] = score_agent(ctx, agent_dir, setting, probes, probe_key)
 
     expert = np.array([p.expert_action for p in probes])
     kinds = np.array([p.mistake for p in probes])
@@ -259,7 +260,8 @@ def run(argv=None) -> dict:
             "runs_per_mistake": runs, "history": args.history, "probe_seed": args.probe_seed,
             "hindsight_after_mistake": hindsight_keys,
             "plus_minus": "standard deviation over training seeds (summary.md); ci95 over seeds and the "
-                          "binomial standard error of the pooled proportion are in results.csv"}
+                          "binomial standard error of the pooled proportion are in results.csv",
+            "timings_s": ctx.times.report()}
     write_outputs(ctx.run_dir, rows, episodes, meta)
     print((ctx.run_dir / "summary.md").read_text())
     return {"run_dir": ctx.run_dir, "rows": rows, "probes": probes}

@@ -20,6 +20,7 @@ import collections
 import hashlib
 import os
 import sqlite3
+import time
 from pathlib import Path
 from typing import Any, Iterable, Sequence
 
@@ -215,6 +216,7 @@ class SentenceEncoder:
       model_id: the stable id the cache (and dataset metadata) records for this model.
       model_calls, model_sentences: how many batches and sentences went through the model.
       cache_hits: how many distinct sentences were answered by the cache (disk or memory).
+      seconds: wall time spent in ``encode`` (model load, cache look-ups and the model).
     """
 
     def __init__(
@@ -243,6 +245,7 @@ class SentenceEncoder:
         self.model_calls = 0
         self.model_sentences = 0
         self.cache_hits = 0
+        self.seconds = 0.0
 
     # -- the model, loaded only when a cache miss needs it ------------------------------------
 
@@ -337,6 +340,13 @@ class SentenceEncoder:
         go through the model in batches and are added to the cache. Only the exact string ""
         is "no feedback" (see ``empty``).
         """
+        start = time.perf_counter()
+        try:
+            return self._encode(texts)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+    def _encode(self, texts: Sequence[str]) -> np.ndarray:
         if isinstance(texts, str):
             raise TypeError("encode takes a sequence of sentences; wrap a single one in a list")
         texts = list(texts)

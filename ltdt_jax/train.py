@@ -235,6 +235,9 @@ class TrainResult:
     stats: dict
     final_loss: np.ndarray  # [S] mean loss of the last chunk
     steps_per_second: float
+    # Seconds of the chunk calls that compiled (or loaded from the persistent cache), less their
+    # steps at the other calls' rate; all of those calls when every call compiled.
+    compile_seconds: float = 0.0
 
 
 def _append_jsonl(path: Path, rows: Sequence[Mapping]) -> None:
@@ -298,13 +301,17 @@ def train(
         final_loss = np.full(len(seeds), np.nan)
         bar = _progress_bar(progress, train_cfg.num_steps, step, f"train {run_dir.name}")
         started, started_step = time.perf_counter(), step
+        calls = []  # (compiled, steps, seconds) of every chunk call
         end = train_cfg.num_steps if stop_at is None else min(stop_at, train_cfg.num_steps)
         while step < end:
             n = min(chunk, end - step)
             # Without a mesh this is train_chunk_fn itself; fetch gathers shards held by other processes.
-            state, metrics = par.train_chunk_fn(model_cfg, train_cfg, n, mesh)(state, data, stats, seed_array)
+            chunk_fn = par.train_chunk_fn(model_cfg, train_cfg, n, mesh)
+            compiled_before, call_started = _compiled_count(chunk_fn), time.perf_counter()
+            state, metrics = chunk_fn(state, data, stats, seed_array)
             metrics = par.fetch(metrics)
             loss = np.asarray(metrics["loss"])  # [S, n]
+            calls.append((_compiled_count(chunk_fn) != compiled_before, n, time.perf_counter() - call_started))
             if not np.all(np.isfinite(loss)):
                 seed_idx, offset = map(int, np.argwhere(~np.isfinite(loss))[0])
                 raise TrainingDiverged(
@@ -334,10 +341,25 @@ def train(
             bar.close()
         elapsed = time.perf_counter() - started
         return TrainResult(state=state, stats=stats_np, final_loss=final_loss,
-                           steps_per_second=(step - started_step) / elapsed if elapsed > 0 else float("nan"))
+                           steps_per_second=(step - started_step) / elapsed if elapsed > 0 else float("nan"),
+                           compile_seconds=compile_seconds(calls))
     finally:
         board.close()
         ckpt.close()
+
+
+def _compiled_count(fn) -> int:
+    """How many executables a jitted function holds (a call that adds one compiled)."""
+    size = getattr(fn, "_cache_size", None)
+    return size() if size is not None else 0
+
+
+def compile_seconds(calls: Sequence[tuple[bool, int, float]]) -> float:
+    """The compile time in chunk calls (compiled, steps, seconds): each compiling call's seconds
+    less its steps at the rate of the calls that did not compile (all of it when none did not)."""
+    steady = [(n, s) for compiled, n, s in calls if not compiled]
+    per_step = sum(s for _, s in steady) / sum(n for n, _ in steady) if steady else 0.0
+    return float(sum(max(s - n * per_step, 0.0) for compiled, n, s in calls if compiled))
 
 
 def _initial_state(ckpt: Checkpointer, model_cfg, train_cfg, seeds, init_params):

@@ -49,6 +49,16 @@ def test_rq1_logs_every_agent_to_tensorboard(toy_run):
                     "eval/rq1/simulated-human/success", "eval/rq1/simulated-human/return"} <= tags
 
 
+def test_results_say_where_the_time_went(toy_run, capsys):
+    run_dir, _ = toy_run
+    timings = json.loads((run_dir / "results.json").read_text())["timings_s"]
+    assert set(common.PHASES) <= set(timings) and {"other", "total"} <= set(timings)
+    assert all(isinstance(v, float) and v >= 0 for v in timings.values()), timings
+    # rollouts, embedding, compile, training and evaluation all happened in this fresh run
+    assert all(timings[p] > 0 for p in common.PHASES), timings
+    assert sum(timings[p] for p in (*common.PHASES, "other")) == pytest.approx(timings["total"], abs=0.1)
+
+
 def test_finished_work_is_skipped_on_rerun(toy_run, monkeypatch):
     run_dir, _ = toy_run
     calls = []
