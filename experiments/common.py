@@ -148,6 +148,8 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--no-tensorboard", action="store_true",
                    help="no TensorBoard event files (by default each agent's training and evaluations are "
                         "logged under agents/<agent>/tensorboard/; view with tensorboard --logdir runs/)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use JAX's persistent compilation cache (ltdt_jax/compile_cache.py)")
     p.add_argument("--parallel", default="none", choices=PARALLEL_MODES,
                    help="training over every device (of every process): seeds spread over devices, the batch "
                         "split over them (data), both (auto), or one device (none); see ltdt_jax/parallel.py")
@@ -342,6 +344,9 @@ class Context:
         self.args = args
         self.command = command
         self.times = PhaseTimes(lambda: getattr(self._encoder, "seconds", 0.0))
+        from ltdt_jax.compile_cache import setup as setup_compile_cache  # before the first jit
+
+        self.compile_cache = setup_compile_cache(not getattr(args, "no_compile_cache", False))
         self.spec = get_spec(args.env)
         sizes = SIZES[(args.preset, args.env)]
         self.sizes = sizes

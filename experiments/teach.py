@@ -51,6 +51,8 @@ def parse(argv=None):
                    help="how (hindsight, foresight) pairs are embedded (default: the agent's training data's)")
     p.add_argument("--max-steps", type=int, default=None, help="episode cap (default: the environment's)")
     p.add_argument("--top", type=int, default=3, help="show the agent's N most likely actions with their probabilities (default %(default)s; 0: off)")
+    p.add_argument("--no-compile-cache", action="store_true",
+                   help="do not use JAX's persistent compilation cache (ltdt_jax/compile_cache.py)")
     args = p.parse_args(argv)
     if args.env not in KNOWN_ENVS:
         raise UsageError(f"unknown environment {args.env!r}; choose one of: {', '.join(KNOWN_ENVS)}")
@@ -118,6 +120,9 @@ def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) ->
     """Teach one episode; returns its record (per step: the sentence typed, the language vector
     fed, the action and its probabilities) and the episode's return / success."""
     args = parse(argv)
+    from ltdt_jax.compile_cache import setup as setup_compile_cache  # before the first jit
+
+    setup_compile_cache(not args.no_compile_cache)
     stdin = sys.stdin if stdin is None else stdin
     out = sys.stdout if stdout is None else stdout
     spec, model_cfg, train_cfg, policy, encoder, combine, task_set, meta = load_teachable(args)
