@@ -144,6 +144,9 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--from-minari", nargs="+", default=None, metavar="NAME",
                    help="train from these Minari datasets (python -m ltdt_jax.data export ... --minari NAME) "
                         "instead of generating data; each holds one task set in one language setting")
+    p.add_argument("--eval-workers", type=int, default=None,
+                   help="evaluation worker processes for the environments (default: one per core; 1: in this "
+                        "process; Messenger always steps as one NumPy batch)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-tensorboard", action="store_true",
                    help="no TensorBoard event files (by default each agent's training and evaluations are "
@@ -191,7 +194,7 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
         raise UsageError(f"unknown environment {args.env!r} for this command; choose one of: {', '.join(envs)}")
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of: {', '.join(PRESETS)}")
-    for name in ("trajectories", "train_steps", "eval_episodes", "workers", "eval_max_envs"):
+    for name in ("trajectories", "train_steps", "eval_episodes", "workers", "eval_max_envs", "eval_workers"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
@@ -599,6 +602,7 @@ class Context:
                 target_return=train_cfg.target_return, return_scale=train_cfg.return_scale,
                 context_len=model_cfg.context_len, combine=self.args.combine, progress=self.progress,
                 max_envs=self.args.eval_max_envs,
+                workers=getattr(self.args, "eval_workers", None),
             )
         result = {"agent": agent_dir.name, "teacher": teacher, "teacher_options": options, "task_set": task_set,
                   "eval_pool": str(eval_pool), "episodes": report.episodes, "per_agent": report.per_agent,

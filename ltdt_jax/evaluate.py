@@ -21,6 +21,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from envs.registry import get_spec
+from envs.vector import make_vector_env
 from ltdt_jax import model as ltdt_model
 from ltdt_jax.config import ModelConfig
 from ltdt_jax.train import seeds_in_sequence
@@ -257,13 +258,16 @@ def evaluate(
     teacher_seed: int = 0,
     progress: bool = True,
     max_envs: int | None = None,
+    workers: int | None = None,
 ) -> EvalReport:
     """Run every agent of ``policy`` on every episode seed; the environments step together.
 
     Agent s's episode e runs in slot b = s * E + e. ``max_envs`` bounds how many environments
     exist at once (500 MetaWorld simulators take about 12 GB): the episodes then run in chunks,
     each with every agent, and the teacher's random stream of a slot is the same whatever the
-    chunking, so the results do not depend on ``max_envs``.
+    chunking, so the results do not depend on ``max_envs``. Messenger steps through its batched
+    stepper; the others in ``workers`` processes (default: one per core; 1: one after another in
+    this process; ``envs/vector.py``), with the same results either way.
     """
     spec = get_spec(env_name)
     S, E = policy.num_agents, len(episode_seeds)
@@ -279,7 +283,7 @@ def evaluate(
             teacher.reset(len(slots), teacher_seed, slots=slots)
         label = f"evaluate {env_name} ({S}x{E})" + (f" episodes {chunk.start}-{chunk.stop - 1}" if per_chunk < E else "")
         done = _run_slots(spec, policy, [int(episode_seeds[e]) for e in chunk], encoder, teacher, env_kwargs,
-                          target_return, return_scale, context_len, max_steps, combine, progress, label)
+                          target_return, return_scale, context_len, max_steps, combine, progress, label, workers)
         rows.update(zip(slots, done))
     episodes = [{"agent": b // E, **rows[b]} for b in range(S * E)]
     per_agent = []
@@ -295,13 +299,13 @@ def evaluate(
 
 def _run_slots(spec, policy, chunk_seeds: Sequence[int], encoder, teacher, env_kwargs, target_return: float,
                return_scale: float, context_len: int, max_steps: int, combine: str, progress: bool,
-               label: str) -> list[dict]:
+               label: str, workers: int | None = None) -> list[dict]:
     """Every agent on each of ``chunk_seeds`` (slot b = s * E_chunk + e): one row per slot."""
     S, E, K = policy.num_agents, len(chunk_seeds), context_len
     B = S * E
-    envs = [spec.make_env(**dict(env_kwargs or {})) for _ in range(B)]
+    envs = make_vector_env(spec, B, env_kwargs, workers)
     seeds = [int(chunk_seeds[b % E]) for b in range(B)]
-    resets = [env.reset(seed=seed) for env, seed in zip(envs, seeds)]
+    resets = envs.reset(seeds)
     obs = [o for o, _ in resets]
     infos = [i for _, i in resets]
     expert_lengths = [i.get("expert_length") for i in infos]
@@ -331,8 +335,9 @@ def _run_slots(spec, policy, chunk_seeds: Sequence[int], encoder, teacher, env_k
                     if spec.observation_text else None)
         buffer.push(np.stack([np.asarray(o) for o in obs]), rtg, lang, t, obs_text)
         actions = np.asarray(policy(buffer.context(task, S), infos)).reshape(B, -1).astype(action_dtype)
-        for b in np.flatnonzero(active):
-            obs[b], reward, terminated, truncated, infos[b] = envs[b].step(env_action(spec, actions[b]))
+        stepping = np.flatnonzero(active)
+        steps = envs.step(stepping.tolist(), [env_action(spec, actions[b]) for b in stepping])
+        for b, (obs[b], reward, terminated, truncated, infos[b]) in zip(stepping, steps):
             if "executed_action" in infos[b]:
                 # The environment overrode the action (MetaWorld's disturbances): the context and
                 # the teacher see what happened, as the training data records the behaviour's action.
@@ -352,9 +357,7 @@ def _run_slots(spec, policy, chunk_seeds: Sequence[int], encoder, teacher, env_k
         lang = _language(teacher, encoder, infos, actions, active, combine)
     if bar is not None:
         bar.close()
-    for env in envs:
-        if hasattr(env, "close"):
-            env.close()
+    envs.close()
 
     episodes = []
     for b in range(B):
