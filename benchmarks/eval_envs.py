@@ -64,8 +64,8 @@ def main(argv=None):
         policy, cfg = policy_for(env, 2, encoder.dim)
         seeds = list(range(1_000_000, 1_000_000 + args.episodes))
         layers = {
-            "sequential": lambda name, n, kw, workers: SequentialEnvs(name, n, kw),
-            "vector": lambda name, n, kw, workers: make_vector_env(name, n, kw, args.workers),
+            "sequential": lambda spec, n, kw, workers: SequentialEnvs(spec, n, kw),
+            "vector": lambda spec, n, kw, workers: make_vector_env(spec, n, kw, args.workers),
         }
         results = {}
 

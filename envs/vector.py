@@ -23,6 +23,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from envs.base import EnvSpec
 from envs.registry import get_spec
 
 Step = tuple[Any, float, bool, bool, dict]  # (obs, reward, terminated, truncated, info)
@@ -39,8 +40,8 @@ def default_workers() -> int:
 class SequentialEnvs:
     """The environments one after another in this process."""
 
-    def __init__(self, env_name: str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None):
-        spec = get_spec(env_name)
+    def __init__(self, spec: EnvSpec | str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None):
+        spec = get_spec(spec) if isinstance(spec, str) else spec
         self.envs = [spec.make_env(**dict(env_kwargs or {})) for _ in range(num_envs)]
 
     def reset(self, seeds: Sequence[int]) -> list[tuple[Any, dict]]:
@@ -96,10 +97,10 @@ class MessengerVector:
         pass
 
 
-def _worker(conn, env_name: str, num_envs: int, env_kwargs: Mapping[str, Any]) -> None:
+def _worker(conn, spec: EnvSpec, num_envs: int, env_kwargs: Mapping[str, Any]) -> None:
     """A worker process: its block of environments, driven by (command, payload) messages."""
     try:
-        envs = SequentialEnvs(env_name, num_envs, env_kwargs)
+        envs = SequentialEnvs(spec, num_envs, env_kwargs)
         conn.send(("ok", None))
     except BaseException:  # noqa: BLE001 - reported to the parent, which raises it
         conn.send(("error", traceback.format_exc()))
@@ -131,8 +132,9 @@ class WorkerEnvs:
     Each step sends every worker its environments' actions first and then collects the results,
     so the blocks step at the same time."""
 
-    def __init__(self, env_name: str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None,
+    def __init__(self, spec: EnvSpec | str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None,
                  workers: int | None = None):
+        spec = get_spec(spec) if isinstance(spec, str) else spec  # sent to the workers by pickle
         workers = max(1, min(workers or default_workers(), num_envs))
         bounds = np.linspace(0, num_envs, workers + 1).round().astype(int)
         self.blocks = [range(lo, hi) for lo, hi in zip(bounds[:-1], bounds[1:])]
@@ -140,7 +142,7 @@ class WorkerEnvs:
         self.conns, self.processes = [], []
         for block in self.blocks:
             parent, child = context.Pipe()
-            process = context.Process(target=_worker, args=(child, env_name, len(block), dict(env_kwargs or {})),
+            process = context.Process(target=_worker, args=(child, spec, len(block), dict(env_kwargs or {})),
                                       daemon=True)
             process.start()
             child.close()
@@ -208,15 +210,22 @@ def _shut_down(conns, processes) -> None:
 IN_PROCESS = {"toy"}
 
 
-def make_vector_env(env_name: str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None,
+def make_vector_env(spec: EnvSpec | str, num_envs: int, env_kwargs: Mapping[str, Any] | None = None,
                     workers: int | None = None):
     """Messenger's batched stepper for Messenger; else worker processes when more than one worker
     (default: one per core, except for ``IN_PROCESS``) and more than one environment, else the
-    environments in turn in this process."""
-    if env_name == "messenger":
+    environments in turn in this process. ``spec``: an ``EnvSpec`` or an environment's name."""
+    spec = get_spec(spec) if isinstance(spec, str) else spec
+    if spec.name == "messenger" and spec.make_env is messenger_make_env():
         return MessengerVector(num_envs, env_kwargs)
     if workers is None:
-        workers = 1 if env_name in IN_PROCESS else default_workers()
+        workers = 1 if spec.name in IN_PROCESS else default_workers()
     if workers > 1 and num_envs > 1:
-        return WorkerEnvs(env_name, num_envs, env_kwargs, workers)
-    return SequentialEnvs(env_name, num_envs, env_kwargs)
+        return WorkerEnvs(spec, num_envs, env_kwargs, workers)
+    return SequentialEnvs(spec, num_envs, env_kwargs)
+
+
+def messenger_make_env():
+    from envs.messenger.env import make_env
+
+    return make_env

@@ -54,7 +54,7 @@ def run(env, workers=None, steps=None, seeds=range(5), num_agents=2):
 def test_messenger_batch_equals_the_games_one_after_another(monkeypatch):
     batched = run("messenger", seeds=range(1_000_000, 1_000_012))
     monkeypatch.setattr(evaluate_module, "make_vector_env",
-                        lambda name, n, kwargs, workers: SequentialEnvs(name, n, kwargs))
+                        lambda spec, n, kwargs, workers: SequentialEnvs(spec, n, kwargs))
     sequential = run("messenger", seeds=range(1_000_000, 1_000_012))
     assert batched == sequential
     assert len(set(re.findall(r"'length': (\d+)", batched))) > 1  # episodes ended at different steps
