@@ -32,6 +32,8 @@ def test_rq1_writes_every_output_with_one_row_per_setting(toy_run):
     assert all(r["runs"] == 2 and r["episodes_per_run"] == 6 for r in results["rows"])
     assert len(results["episodes"]) == 5 * 2 * 6
     assert "| pool_hf |" in (run_dir / "summary.md").read_text()
+    meta = json.loads(next((run_dir / "data").glob("*/pool_hf/meta.json")).read_text())
+    assert meta["env"] == "toy" and meta["pool_split"] == "train"  # training data is worded from the train split
 
 
 def test_rq1_logs_every_agent_to_tensorboard(toy_run):
@@ -116,6 +118,8 @@ def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     assert_outputs(run_dir)
 
 
+@pytest.mark.slow  # 5.7 min of the default run's 15 (2-core CPU, loaded); the toy rq1 above runs the same
+# pipeline, and tests/test_messenger_*.py and test_vector_env.py check Messenger's data, language and evaluation
 def test_messenger_rq1_smoke(tmp_path):
     rq1.run(["--env", "messenger", "--run-dir", str(tmp_path), "--settings", "none", "pool_hf", *FAST])
     assert_outputs(tmp_path)
