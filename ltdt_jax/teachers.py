@@ -43,6 +43,7 @@ import numpy as np
 from envs.base import EnvSpec, Feedback
 from envs.language import SETTINGS, Pool, load_pool, realise
 from ltdt_jax.embedding import default_cache_dir, open_sqlite
+from ltdt_jax.errors import TeacherError
 
 TEACHERS = ("none", "aligned", "frequency", "simulated-human", "llm", "empty", "disturbed")
 SILENCE = ("", "")
@@ -399,7 +400,9 @@ class LLMTeacher(_BatchTeacher):
     Works with any OpenAI-compatible ``/chat/completions`` endpoint (a hosted API or a local
     server). Each distinct prompt goes to the server once: replies are cached on disk keyed by
     (model, prompt, sampling settings). A failed request (after ``retries``), a timeout or an
-    unparsable reply counts as silence and is counted in ``stats``, never raised.
+    unparsable reply counts as silence and is counted in ``stats``; but a teacher that fails
+    silently is no teacher, so a failure of the first request, or failures of more than
+    ``max_failure_rate`` of the requests, raise ``TeacherError`` naming the URL and the error.
 
     Deviation from the official code: the hints given to the model are the hand-written
     templates (the paper), not pool paraphrases (the official code).
@@ -415,6 +418,9 @@ class LLMTeacher(_BatchTeacher):
       temperature, max_tokens: sampling settings (the official code: 0.7, 100).
       history: how many earlier actions of the episode to list in the prompt.
       max_workers: concurrent requests for one step's batch of environments.
+      max_failure_rate: the share of failed requests that stops the evaluation (checked on at
+        least ``min_requests`` requests while it runs, on every request with ``check_failures(
+        final=True)``); a failure of the very first request always stops it, unless this is 1.
     """
 
     def __init__(
@@ -431,6 +437,8 @@ class LLMTeacher(_BatchTeacher):
         max_tokens: int = 100,
         history: int = 0,
         max_workers: int = 8,
+        max_failure_rate: float = 0.05,
+        min_requests: int = 20,
     ):
         super().__init__(spec, pool)
         parsed = urllib.parse.urlparse(base_url)
@@ -458,6 +466,10 @@ class LLMTeacher(_BatchTeacher):
         self.max_tokens = int(max_tokens)
         self.history = int(history)
         self.max_workers = int(max_workers)
+        if not 0.0 <= float(max_failure_rate) <= 1.0 or int(min_requests) < 1:
+            raise ValueError("llm teacher: max_failure_rate must lie in [0, 1] and min_requests be >= 1")
+        self.max_failure_rate = float(max_failure_rate)
+        self.min_requests = int(min_requests)
         if cache_path is None:
             cache_path = default_cache_dir() / "llm_replies.sqlite"
         self.cache_path = Path(cache_path)
@@ -590,6 +602,7 @@ class LLMTeacher(_BatchTeacher):
             workers = min(self.max_workers, len(pending))
             with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as executor:
                 replies = list(executor.map(lambda req: self._post(req.body), pending))
+            first = self.stats["calls"] == 0
             for req, reply in zip(pending, replies):
                 self.stats["calls"] += 1
                 if isinstance(reply, str):
@@ -599,12 +612,31 @@ class LLMTeacher(_BatchTeacher):
                 else:
                     self._store(req.key, reply)
                     out[req.env] = self._texts(reply)
+            if first and isinstance(replies[0], str) and self.max_failure_rate < 1.0:
+                raise TeacherError(
+                    f"the first request of the llm teacher failed ({replies[0]}) in {self.url}: start the "
+                    f"server or fix --llm-base-url / --llm-model (model {self.model!r})"
+                )
+            self.check_failures()
         for i in np.flatnonzero(active):
             self.stats["steps"] += 1
             spoke = out[i] != SILENCE
             self.stats["spoke"] += spoke
             self.stats["silences"] += not spoke
         return out
+
+    def check_failures(self, final: bool = False) -> None:
+        """Raise ``TeacherError`` when more than ``max_failure_rate`` of the requests failed: of
+        at least ``min_requests`` while the evaluation runs, of all of them when ``final``."""
+        calls, failures = self.stats["calls"], self.stats["failures"]
+        if not failures or self.max_failure_rate >= 1.0:
+            return
+        if failures > self.max_failure_rate * (calls if final else max(calls, self.min_requests)):
+            raise TeacherError(
+                f"{failures} of {calls} requests of the llm teacher failed, more than {self.max_failure_rate:.0%} "
+                f"(last: {self.errors[-1]}), in {self.url}: check that the server answers chat completions "
+                f"for model {self.model!r} there, then rerun (failed evaluations are not kept)"
+            )
 
     @staticmethod
     def _texts(reply: tuple[bool, str]) -> tuple[str, str]:

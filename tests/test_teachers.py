@@ -12,6 +12,7 @@ import pytest
 
 from envs.base import EnvSpec, Feedback
 from envs.language import SETTINGS, load_pool, realise
+from ltdt_jax.errors import TeacherError
 from ltdt_jax.teachers import TEACHERS, make_teacher, merge, parse_reply, shorten
 
 DIRECTIONS = ("up", "down", "left", "right")
@@ -421,7 +422,7 @@ def test_llm_quiet_and_lenient_replies(spec, server, tmp_path):
 
 @pytest.mark.parametrize("mode, attempts", [("malformed", 1), ("prose", 1), ("notchat", 1), ("error", 2), ("forbidden", 1)])
 def test_llm_bad_replies_count_as_silence(spec, server, tmp_path, mode, attempts):
-    teacher = llm(spec, server, mode, tmp_path)
+    teacher = llm(spec, server, mode, tmp_path, max_failure_rate=1.0)  # tolerate every failure
     teacher.reset(2, 0)
     before = len(requests_for(server, mode))
     assert teacher(Rollout(2).reset(), None, np.ones(2, bool)) == [("", "")] * 2
@@ -435,7 +436,7 @@ def test_llm_bad_replies_count_as_silence(spec, server, tmp_path, mode, attempts
 
 
 def test_llm_timeout_and_retry(spec, server, tmp_path):
-    slow = llm(spec, server, "slow", tmp_path, timeout=0.2, retries=0)
+    slow = llm(spec, server, "slow", tmp_path, timeout=0.2, retries=0, max_failure_rate=1.0)
     slow.reset(1, 0)
     start = time.monotonic()
     assert slow(Rollout(1).reset(), None, np.ones(1, bool)) == [("", "")]
@@ -445,6 +446,77 @@ def test_llm_timeout_and_retry(spec, server, tmp_path):
     flaky.reset(1, 0)
     assert flaky(Rollout(1).reset(), None, np.ones(1, bool)) == [("Second try worked.", "")]
     assert flaky.stats["retries"] == 1 and flaky.stats["failures"] == 0
+
+
+def varied_infos(n, step):
+    """Infos whose prompts differ at every step, so that no reply comes from the cache."""
+    return [dict(info, summary=f"step {step} env {i}") for i, info in enumerate(Rollout(n).reset())]
+
+
+@pytest.mark.parametrize("mode", ["error", "forbidden", "notchat"])
+def test_llm_first_request_failing_stops_with_the_url_and_the_error(spec, server, tmp_path, mode):
+    teacher = llm(spec, server, mode, tmp_path, retries=0)
+    teacher.reset(2, 0)
+    with pytest.raises(TeacherError) as err:
+        teacher(varied_infos(2, 0), None, np.ones(2, bool))
+    message = str(err.value)
+    assert f"/{mode}/v1/chat/completions" in message and "first request" in message
+    assert {"error": "HTTP 500", "forbidden": "HTTP 401", "notchat": "not a chat completion"}[mode] in message
+
+
+def test_llm_unreachable_server_stops_at_once(spec, tmp_path):
+    teacher = make_teacher("llm", spec, base_url="http://127.0.0.1:9/v1", model="m", retries=0,
+                           cache_path=tmp_path / "r.sqlite")
+    teacher.reset(1, 0)
+    with pytest.raises(TeacherError, match=r"http://127.0.0.1:9/v1/chat/completions.*(refused|Connection)"):
+        teacher(varied_infos(1, 0), None, np.ones(1, bool))
+
+
+class CountingHandler(http.server.BaseHTTPRequestHandler):
+    """Answers every request but fails the ones whose number is a multiple of ``server.every``."""
+
+    def log_message(self, *args):
+        pass
+
+    def do_POST(self):
+        self.rfile.read(int(self.headers["Content-Length"]))
+        with self.server.lock:
+            self.server.count += 1
+            fail = self.server.count % self.server.every == 0
+        if fail:
+            self.send_error(500, "boom")
+            return
+        payload = json.dumps({"choices": [{"message": {"content": '{"speak": false, "sentence": ""}'}}]}).encode()
+        self.send_response(200)
+        self.send_header("Content-Type", "application/json")
+        self.send_header("Content-Length", str(len(payload)))
+        self.end_headers()
+        self.wfile.write(payload)
+
+
+@pytest.mark.parametrize("every, stops", [(5, True), (50, False)])
+def test_llm_failure_rate_above_five_percent_stops(spec, tmp_path, every, stops):
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), CountingHandler)
+    httpd.daemon_threads, httpd.lock, httpd.count, httpd.every = True, threading.Lock(), 0, every
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    try:
+        teacher = make_teacher("llm", spec, base_url=f"http://127.0.0.1:{httpd.server_address[1]}/v1", model="m",
+                               retries=0, max_workers=1, cache_path=tmp_path / "r.sqlite")
+        teacher.reset(4, 0)
+        def steps():
+            for step in range(25):  # 100 requests
+                teacher(varied_infos(4, step), None, np.ones(4, bool))
+            teacher.check_failures(final=True)
+        if stops:  # 20% fail: stopped as soon as the failures pass 5% of 20 requests
+            with pytest.raises(TeacherError, match="more than 5%"):
+                steps()
+            assert teacher.stats["calls"] <= 12
+        else:  # 2% fail: tolerated, and counted
+            steps()
+            assert teacher.stats["failures"] == 2 and teacher.stats["calls"] == 100
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
 
 
 def test_llm_option_errors(spec, monkeypatch, tmp_path):
