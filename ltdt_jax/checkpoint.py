@@ -2,10 +2,13 @@
 configs together, so that evaluation needs nothing but the checkpoint directory.
 
 Orbax writes each step into a temporary directory and renames it when complete, so a run killed
-mid-save keeps its previous checkpoint.
+mid-save keeps its previous checkpoint. Each step's ``meta`` also holds a SHA-256 of every array of
+the train state, verified on restore: a damaged file is refused with the path to delete, never
+evaluated (``CheckpointError``), and so are non-finite parameters.
 """
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 from typing import Any, Mapping
@@ -15,6 +18,26 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from ltdt_jax.config import ModelConfig, TrainConfig, model_config_from_dict, to_dict, train_config_from_dict
+from ltdt_jax.errors import CheckpointError
+
+
+def array_checksums(tree: Any) -> dict[str, str] | None:
+    """{leaf path: SHA-256 of dtype, shape and bytes} of a pytree's arrays; None when some leaf is
+    held partly by other processes (a multi-process run), which is then not checked."""
+    leaves = jax.tree_util.tree_flatten_with_path(tree)[0]
+    if any(isinstance(x, jax.Array) and not x.is_fully_addressable for _, x in leaves):
+        return None
+    out = {}
+    for path, leaf in leaves:
+        x = np.ascontiguousarray(np.asarray(leaf))
+        out[jax.tree_util.keystr(path)] = hashlib.sha256(f"{x.dtype}{x.shape}".encode() + x.tobytes()).hexdigest()
+    return out
+
+
+def has_step(directory: str | os.PathLike, step: int) -> bool:
+    """Whether ``directory`` holds the finished checkpoint of ``step`` (no Orbax call)."""
+    step_dir = Path(directory) / str(int(step))
+    return step_dir.is_dir() and all((step_dir / item).is_dir() for item in ("state", "stats", "meta"))
 
 
 class Checkpointer:
@@ -28,37 +51,60 @@ class Checkpointer:
     def latest_step(self) -> int | None:
         return self.manager.latest_step()
 
+    def step_dir(self, step: int) -> Path:
+        return self.directory / str(int(step))
+
     def save(self, step: int, state: Any, stats: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> None:
+        stats = {k: np.asarray(v) for k, v in stats.items()}
+        checksums = {"state": array_checksums(state), "stats": array_checksums(stats)}
         self.manager.save(
             step,
             args=ocp.args.Composite(
                 state=ocp.args.StandardSave(state),
-                stats=ocp.args.StandardSave({k: np.asarray(v) for k, v in stats.items()}),
-                meta=ocp.args.JsonSave(dict(meta)),
+                stats=ocp.args.StandardSave(stats),
+                meta=ocp.args.JsonSave(dict(meta, checksums=checksums)),
             ),
         )
         self.manager.wait_until_finished()
 
+    def _restore(self, step: int, **items):
+        """Orbax's restore; any failure to read becomes one ``CheckpointError`` naming the step."""
+        try:
+            return self.manager.restore(step, args=ocp.args.Composite(**items))
+        except Exception as err:  # noqa: BLE001 - Orbax and TensorStore raise many types
+            detail = " ".join(str(err).split())[:300]
+            raise CheckpointError(
+                f"checkpoint step {step} cannot be read ({type(err).__name__}: {detail}) in {self.step_dir(step)}: "
+                f"it is damaged; delete that folder (an earlier step, if any, is used, else the agent is trained again)"
+            ) from None
+
     def read_meta(self, step: int | None = None) -> dict:
         step = self.latest_step() if step is None else step
-        restored = self.manager.restore(step, args=ocp.args.Composite(meta=ocp.args.JsonRestore()))
-        return dict(restored["meta"])
+        return dict(self._restore(step, meta=ocp.args.JsonRestore())["meta"])
 
     def restore(self, abstract_state: Any, step: int | None = None):
-        """(state, stats, meta) of ``step`` (default: the latest), shaped like ``abstract_state``."""
+        """(state, stats, meta) of ``step`` (default: the latest), shaped like ``abstract_state``,
+        checked against the checksums saved with it."""
         step = self.latest_step() if step is None else step
         if step is None:
-            raise FileNotFoundError(f"no checkpoint in {self.directory}")
-        restored = self.manager.restore(
-            step,
-            args=ocp.args.Composite(
-                state=ocp.args.StandardRestore(abstract_state),
-                stats=ocp.args.StandardRestore(),
-                meta=ocp.args.JsonRestore(),
-            ),
-        )
+            raise CheckpointError(f"no checkpoint in {self.directory}: train the agent first")
+        restored = self._restore(step, state=ocp.args.StandardRestore(abstract_state),
+                                 stats=ocp.args.StandardRestore(), meta=ocp.args.JsonRestore())
         stats = {k: np.asarray(v) for k, v in restored["stats"].items()}
-        return restored["state"], stats, dict(restored["meta"])
+        meta = dict(restored["meta"])
+        saved = meta.pop("checksums", None) or {}  # checkpoints older than the checksums have none
+        for item, tree in (("state", restored["state"]), ("stats", stats)):
+            want, got = saved.get(item), array_checksums(tree)
+            if want is None or got is None:
+                continue
+            bad = sorted(k for k in set(want) | set(got) if want.get(k) != got.get(k))
+            if bad:
+                raise CheckpointError(
+                    f"array {item}{bad[0]} of checkpoint step {step} does not match its checksum in "
+                    f"{self.step_dir(step)}: the files are damaged; delete that folder (an earlier step, if any, "
+                    "is used, else the agent is trained again)"
+                )
+        return restored["state"], stats, meta
 
     def close(self) -> None:
         self.manager.close()
@@ -80,14 +126,39 @@ def load_agent(checkpoint_dir: str | os.PathLike, step: int | None = None):
     ckpt = Checkpointer(checkpoint_dir)
     try:
         if ckpt.latest_step() is None:
-            raise FileNotFoundError(
-                f"no checkpoint in {ckpt.directory}; train an agent first (it writes <run>/checkpoints)"
+            raise CheckpointError(
+                f"no checkpoint in {ckpt.directory}: train an agent first (it writes <run>/checkpoints)"
             )
+        step = ckpt.latest_step() if step is None else step
         meta = ckpt.read_meta(step)
-        model_cfg = model_config_from_dict(meta["model_config"])
-        train_cfg = train_config_from_dict(meta["train_config"])
-        abstract = abstract_train_state(model_cfg, train_cfg, len(meta["seeds"]))
-        state, stats, meta = ckpt.restore(abstract, step)
+        try:
+            model_cfg = model_config_from_dict(meta["model_config"])
+            train_cfg = train_config_from_dict(meta["train_config"])
+            num_seeds = len(meta["seeds"])
+        except (KeyError, TypeError, ValueError) as err:
+            raise CheckpointError(f"the configs of checkpoint step {step} cannot be read ({type(err).__name__}: "
+                                  f"{err}) in {ckpt.step_dir(step)}: delete that folder") from None
+        state, stats, meta = ckpt.restore(abstract_train_state(model_cfg, train_cfg, num_seeds), step)
     finally:
         ckpt.close()
-    return model_cfg, train_cfg, jax.device_get(state["params"]), stats, meta
+    params = jax.device_get(state["params"])
+    check_finite(params, meta, ckpt.step_dir(step))
+    return model_cfg, train_cfg, params, stats, meta
+
+
+def check_finite(params: Any, meta: Mapping[str, Any], where: Path) -> None:
+    """Refuse seed-stacked parameters that hold NaN or infinity, naming the agent and the seed."""
+    seeds = meta.get("seeds", [])
+    for path, leaf in jax.tree_util.tree_flatten_with_path(params)[0]:
+        leaf = np.asarray(leaf)
+        if not np.issubdtype(leaf.dtype, np.floating):
+            continue
+        finite = np.isfinite(leaf.reshape(leaf.shape[0], -1)).all(axis=1)
+        if not finite.all():
+            i = int(np.argmin(finite))
+            seed = seeds[i] if i < len(seeds) else i
+            raise CheckpointError(
+                f"non-finite parameters ({jax.tree_util.keystr(path)}) for seed {seed} of agent "
+                f"{meta.get('agent', where.parent.parent.name)} in {where}: the checkpoint is damaged or training "
+                f"diverged; delete {where.parent.parent} to train the agent again"
+            )

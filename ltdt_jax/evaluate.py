@@ -24,6 +24,7 @@ from envs.registry import get_spec
 from envs.vector import make_vector_env
 from ltdt_jax import model as ltdt_model
 from ltdt_jax.config import ModelConfig
+from ltdt_jax.errors import PolicyError
 from ltdt_jax.train import seeds_in_sequence
 
 # Two-sided 95% Student-t quantiles for small numbers of runs (df = n - 1); 1.96 beyond.
@@ -130,6 +131,7 @@ class ModelPolicy:
 
     def __call__(self, context: Mapping[str, np.ndarray], infos: Sequence[Mapping]) -> np.ndarray:
         out = self.logits(context)
+        check_finite_outputs(out, self.num_agents)
         if not self.cfg.action_heads:
             return np.asarray(out).reshape(len(infos), -1)
         heads = [np.asarray(jax.nn.log_softmax(l)).reshape(len(infos), -1) for l in out]  # [B, n_h]
@@ -142,6 +144,17 @@ class ModelPolicy:
                 score = sum(heads[i][b, rows[:, i]] for i in range(len(heads)))
                 actions[b] = rows[int(np.argmax(score))]
         return actions
+
+
+def check_finite_outputs(out, num_agents: int) -> None:
+    """Refuse NaN or infinite action outputs [S, E, ...] (the argmax of NaN logits is a silent 0)."""
+    for leaf in jax.tree_util.tree_leaves(out):
+        finite = np.isfinite(np.asarray(leaf)).reshape(num_agents, -1).all(axis=1)
+        if not finite.all():
+            raise PolicyError(
+                f"the policy's action outputs are not finite for agent {int(np.argmin(finite))} (of {num_agents}) "
+                "in its parameters or inputs: its checkpoint is damaged or training diverged; train it again"
+            )
 
 
 class ExpertPolicy:

@@ -14,7 +14,7 @@ import math
 import os
 import time
 from pathlib import Path
-from typing import Any, Mapping, NamedTuple, Sequence
+from typing import Any, Callable, Mapping, NamedTuple, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -26,6 +26,7 @@ from ltdt_jax import tblog
 from ltdt_jax.checkpoint import Checkpointer, run_meta
 from ltdt_jax.config import ModelConfig, TrainConfig, to_dict
 from ltdt_jax.data import Dataset, check_compatible, returns_to_go, stats_dict
+from ltdt_jax.errors import RunError
 
 INIT_STREAM, BATCH_STREAM, DROPOUT_STREAM = 0, 1, 2
 
@@ -225,7 +226,7 @@ def over_seeds_in_sequence(fn, stacked, *shared_then_per_seed):
     return jax.lax.map(lambda xs: fn(xs[0], *shared, xs[1]), (stacked, per_seed))
 
 
-class TrainingDiverged(RuntimeError):
+class TrainingDiverged(RunError):
     """The loss became NaN or infinite."""
 
 
@@ -246,6 +247,25 @@ def _append_jsonl(path: Path, rows: Sequence[Mapping]) -> None:
             f.write(json.dumps(row) + "\n")
 
 
+def _keep_metrics_up_to(path: Path, step: int) -> None:
+    """Rewrite ``metrics.jsonl`` (atomically) with one row per (step, seed) up to ``step``, in order:
+    a run killed after writing rows past its last checkpoint redoes those steps, and says them again."""
+    if not path.is_file():
+        return
+    rows = {}
+    for line in path.read_text().splitlines():
+        try:
+            row = json.loads(line)
+            key = (int(row["step"]), int(row["seed"]))
+        except (ValueError, KeyError, TypeError):
+            continue  # a line cut short by a kill
+        if key[0] <= step:
+            rows[key] = line
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text("".join(rows[k] + "\n" for k in sorted(rows, key=lambda k: k[0])))
+    os.replace(tmp, path)
+
+
 def train(
     model_cfg: ModelConfig,
     train_cfg: TrainConfig,
@@ -260,6 +280,7 @@ def train(
     progress: bool = True,
     parallel: str = "none",
     tensorboard: bool = True,
+    log: Callable[[str], None] | None = None,
 ) -> TrainResult:
     """Train one agent per seed, all in one jit, checkpointing into ``run_dir/checkpoints``.
 
@@ -273,6 +294,7 @@ def train(
     single-device path.
     ``tensorboard`` also writes the loss, learning rate and speed of each seed as TensorBoard
     event files under ``run_dir/tensorboard/seed_<s>/`` (``ltdt_jax.tblog``).
+    ``log`` receives "resuming <agent> from step N" when a checkpoint is resumed.
     """
     check_compatible(dataset, model_cfg, where=str(dataset.meta.get("path", "dataset")))
     run_dir = Path(run_dir)
@@ -289,6 +311,10 @@ def train(
     try:
         state = _initial_state(ckpt, model_cfg, train_cfg, seeds, init_params)
         step = int(np.asarray(state["step"])[0])
+        if step and log is not None:
+            log(f"resuming {(extra_meta or {}).get('agent', run_dir.name)} from step {step}")
+        metrics_file = run_dir / "metrics.jsonl"
+        _keep_metrics_up_to(metrics_file, step)  # rows written after the checkpoint resumed are redone
         from ltdt_jax import parallel as par  # local import: parallel imports this module
 
         mesh = None if parallel == "none" else par.make_mesh(parallel, len(seeds), train_cfg.batch_size)
@@ -296,7 +322,6 @@ def train(
             state, data, stats, seed_array = par.place(mesh, state, data, stats, seed_array)
         chunk = train_cfg.steps_per_call
         save_every = max(chunk, math.ceil(train_cfg.checkpoint_every / chunk) * chunk)
-        metrics_file = run_dir / "metrics.jsonl"
         last_saved = ckpt.latest_step()
         final_loss = np.full(len(seeds), np.nan)
         bar = _progress_bar(progress, train_cfg.num_steps, step, f"train {run_dir.name}")

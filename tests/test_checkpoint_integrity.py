@@ -1,0 +1,118 @@
+"""Checkpoints are verified on restore (issue 16): damaged files and non-finite parameters are
+refused with the folder to delete, the evaluator refuses non-finite outputs, and a resumed run
+says so and keeps one metrics row per step."""
+import json
+import shutil
+
+import jax
+import numpy as np
+import pytest
+
+from conftest import random_dataset
+from ltdt_jax import train as T
+from ltdt_jax.checkpoint import Checkpointer, load_agent
+from ltdt_jax.errors import CheckpointError, PolicyError
+from test_train import MODEL, TRAIN
+
+
+@pytest.fixture(scope="module")
+def trained(tmp_path_factory):
+    run_dir = tmp_path_factory.mktemp("agent")
+    T.train(MODEL, TRAIN, random_dataset(), run_dir, seeds=[3, 4], progress=False, extra_meta={"agent": "probe"})
+    return run_dir
+
+
+def copy_of(trained, tmp_path):
+    shutil.copytree(trained, tmp_path / "agent")
+    return tmp_path / "agent"
+
+
+def test_a_restored_checkpoint_equals_the_saved_one(trained):
+    _, _, params, _, meta = load_agent(trained / "checkpoints")
+    assert meta["agent"] == "probe" and "checksums" not in meta
+    assert all(np.isfinite(x).all() for x in jax.tree_util.tree_leaves(params))
+
+
+def test_flipped_bytes_are_refused_or_harmless(trained, tmp_path):
+    """Flip bytes at random places of the latest step's array files: each restore either raises a
+    CheckpointError naming the step's folder or gives exactly the original parameters."""
+    _, _, reference, _, _ = load_agent(trained / "checkpoints")
+    rng = np.random.default_rng(0)
+    files = sorted(p.relative_to(trained) for p in (trained / "checkpoints" / "20").rglob("*") if p.is_file())
+    outcomes = {"refused": 0, "equal": 0}
+    for trial in range(8):
+        agent = tmp_path / f"t{trial}"
+        shutil.copytree(trained, agent)
+        target = agent / files[int(rng.integers(len(files)))]
+        data = bytearray(target.read_bytes())
+        for offset in rng.integers(0, len(data), size=3):
+            data[offset] ^= 0xFF
+        target.write_bytes(bytes(data))
+        try:
+            _, _, params, _, _ = load_agent(agent / "checkpoints")
+        except CheckpointError as err:
+            assert str(agent / "checkpoints") in str(err), err
+            assert "\n" not in str(err)
+            outcomes["refused"] += 1
+            continue
+        for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(reference)):
+            np.testing.assert_array_equal(x, y)
+        outcomes["equal"] += 1
+    assert outcomes["refused"] > 0, outcomes
+
+
+def test_checksum_mismatch_names_the_array_and_the_folder(trained, tmp_path):
+    agent = copy_of(trained, tmp_path)
+    meta_file = agent / "checkpoints" / "20" / "meta" / "metadata"
+    meta = json.loads(meta_file.read_text())
+    name = sorted(meta["checksums"]["state"])[0]
+    meta["checksums"]["state"][name] = "0" * 64
+    meta_file.write_text(json.dumps(meta))
+    with pytest.raises(CheckpointError, match="does not match its checksum") as err:
+        load_agent(agent / "checkpoints")
+    assert str(agent / "checkpoints" / "20") in str(err.value)
+
+
+def test_non_finite_parameters_are_refused_naming_agent_and_seed(trained, tmp_path):
+    ckpt = Checkpointer(trained / "checkpoints")
+    state, stats, meta = ckpt.restore(T.abstract_train_state(MODEL, TRAIN, 2))
+    ckpt.close()
+    state = jax.tree_util.tree_map(np.array, state)  # writable copies
+    leaf = jax.tree_util.tree_leaves(state["params"])[0]
+    leaf[1].flat[0] = np.nan  # seed index 1: seed 4
+    out = Checkpointer(tmp_path / "bad" / "checkpoints")
+    out.save(20, state, stats, meta)
+    out.close()
+    with pytest.raises(CheckpointError, match="non-finite parameters .* for seed 4 of agent probe"):
+        load_agent(tmp_path / "bad" / "checkpoints")
+
+
+def test_the_evaluator_refuses_non_finite_policy_outputs(trained, encoder):
+    from ltdt_jax.evaluate import ModelPolicy
+
+    model_cfg, _, params, stats, _ = load_agent(trained / "checkpoints")
+    params = jax.tree_util.tree_map(lambda x: np.full_like(x, np.nan), params)
+    policy = ModelPolicy(model_cfg, params, stats)
+    K, D = model_cfg.context_len, model_cfg.lang_dim
+    context = {"states": np.zeros((2, 1, K, 3), np.float32), "actions": np.zeros((2, 1, K, 1), np.int32),
+               "rtg": np.zeros((2, 1, K), np.float32), "lang": np.zeros((2, 1, K, D), np.float32),
+               "timesteps": np.zeros((2, 1, K), np.int32), "mask": np.ones((2, 1, K), bool),
+               "task": np.zeros((2, 1, D), np.float32)}
+    with pytest.raises(PolicyError, match="not finite"):
+        policy(context, [{}, {}])
+
+
+def test_resume_is_logged_and_metrics_keep_one_row_per_step(tmp_path):
+    dataset = random_dataset()
+    T.train(MODEL, TRAIN, dataset, tmp_path, seeds=[0, 1], progress=False, stop_at=10)
+    # A run killed after step 15's metrics were written but before its checkpoint (at 20).
+    with open(tmp_path / "metrics.jsonl", "a") as f:
+        for seed in (0, 1):
+            f.write(json.dumps({"step": 15, "seed": seed, "loss": 9.0}) + "\n")
+    said = []
+    T.train(MODEL, TRAIN, dataset, tmp_path, seeds=[0, 1], progress=False, log=said.append,
+            extra_meta={"agent": "probe"})
+    assert said == ["resuming probe from step 10"]
+    rows = [json.loads(line) for line in (tmp_path / "metrics.jsonl").read_text().splitlines()]
+    assert [(r["step"], r["seed"]) for r in rows] == [(s, seed) for s in (5, 10, 15, 20) for seed in (0, 1)]
+    assert all(r["loss"] != 9.0 for r in rows)
