@@ -220,6 +220,30 @@ def parse_pool(raw: Mapping, source: str = "<pool>") -> Pool:
     return Pool(str(raw.get("env", "")), source, split, templates)
 
 
+def check_pool_fits(pool: Pool, env: str, reference: Pool) -> None:
+    """Refuse a pool written for another environment, or one that lacks a template the
+    environment uses (``reference``, its shipped pool, has every key it uses) or gives one another
+    kind or other slots; raise ``PoolError`` naming the file, the key and the fix."""
+    if pool.env and pool.env != env:
+        raise PoolError(
+            f"'env' is {pool.env!r}, not {env!r}, in pool {pool.path}: pass a pool written for {env} "
+            f"(or set its 'env' field to {env!r})"
+        )
+    missing = [key for key in reference.templates if key not in pool.templates]
+    if missing:
+        raise PoolError(
+            f"template key(s) {', '.join(repr(k) for k in missing)} that the {env} environment uses are "
+            f"missing in pool {pool.path}: add them (the shipped pool {reference.path} has every key)"
+        )
+    for key, wanted in reference.templates.items():
+        mine = pool.templates[key]
+        if mine.kind != wanted.kind or mine.slots != wanted.slots:
+            raise PoolError(
+                f"template {key!r} is a {mine.kind} with slots {sorted(mine.slots)}, but the {env} environment "
+                f"fills a {wanted.kind} with slots {sorted(wanted.slots)}, in pool {pool.path}: give it those"
+            )
+
+
 def realise(
     pool: Pool,
     hindsight: Feedback | None,

@@ -162,6 +162,9 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--num-processes", type=int, default=1, help="processes in a multi-process run (with --coordinator)")
     p.add_argument("--process-id", type=int, default=0, help="this process's index in [0, --num-processes)")
     add_voice_args(p)
+    p.add_argument("--batch-size", type=int, default=None, help="override the preset's training batch size "
+                   "(pre-training; adaptation keeps its preset's)")
+    p.add_argument("--debug", action="store_true", help="show the traceback of an error, not only its one line")
     return p
 
 
@@ -183,7 +186,11 @@ def add_voice_args(p: argparse.ArgumentParser) -> None:
 
 def add_teacher_args(p: argparse.ArgumentParser, default: str = "simulated-human") -> None:
     p.add_argument("--teacher", default=default,
-                   help="online teacher at evaluation: none, simulated-human, llm, empty, disturbed, aligned, frequency")
+                   help="online teacher at evaluation: none, simulated-human, llm, empty, disturbed, aligned "
+                        "(with --teacher-setting), frequency (with --teacher-p)")
+    p.add_argument("--teacher-setting", default=None, help="language setting the aligned teacher realises (--teacher aligned)")
+    p.add_argument("--teacher-p", type=float, default=None,
+                   help="probability of feedback at each step (--teacher frequency)")
     p.add_argument("--llm-base-url", default="http://127.0.0.1:8000/v1", help="OpenAI-compatible API base URL (--teacher llm)")
     p.add_argument("--llm-model", default="gpt-4", help="chat model name (--teacher llm)")
     p.add_argument("--llm-api-key-env", default="OPENAI_API_KEY", help="environment variable holding the API key")
@@ -194,14 +201,17 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
         raise UsageError(f"unknown environment {args.env!r} for this command; choose one of: {', '.join(envs)}")
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of: {', '.join(PRESETS)}")
-    for name in ("trajectories", "train_steps", "eval_episodes", "workers", "eval_max_envs", "eval_workers"):
+    for name in ("trajectories", "train_steps", "eval_episodes", "workers", "eval_max_envs", "eval_workers",
+                 "batch_size"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     if not 0.0 <= args.train_silence <= 1.0:
         raise UsageError(f"--train-silence must be a probability in [0, 1], got {args.train_silence}")
+    check_seeds(getattr(args, "seeds", None))
     if args.pool is not None and not Path(args.pool).is_file():
         raise UsageError(f"--pool {args.pool} is not a file")
+    check_inputs(args)
     if getattr(args, "coordinator", None):
         from ltdt_jax.parallel import initialize
 
@@ -257,9 +267,102 @@ def check_eval_pool_file(path: Path, args, flag: str) -> None:
                              f"the {args.env} pool {sorted(t.slots)}")
 
 
+SEED_MAX = 2**31 - 1  # seeds are int32 on the device (jax.random.key, the seed arrays)
+
+
+def check_seeds(seeds: Sequence[int] | None) -> None:
+    """Refuse duplicate seeds (two equal agents are not two runs) and seeds the PRNG cannot take."""
+    if not seeds:
+        return
+    duplicates = sorted({s for s in seeds if list(seeds).count(s) > 1})
+    if duplicates:
+        raise UsageError(f"duplicate seed(s) {duplicates} in --seeds: give each seed once (equal seeds train "
+                         "equal agents, which are one run, not several)")
+    bad = [s for s in seeds if not 0 <= s <= SEED_MAX]
+    if bad:
+        raise UsageError(f"seed(s) {bad} out of range in --seeds: give integers in [0, {SEED_MAX}]")
+
+
+def check_inputs(args) -> None:
+    """Every input file and every name that later stages load, checked now (no JAX, no model):
+    the pool (and that it fits the environment), the encoder, the teacher and its options."""
+    from envs.language import PoolError, check_pool_fits, load_pool
+    from ltdt_jax.embedding import EncoderError, check_model_available
+
+    spec = get_spec(args.env)
+    try:
+        shipped = load_pool(spec.pool_path)
+        if args.pool is not None:
+            check_pool_fits(load_pool(args.pool), args.env, shipped)
+    except PoolError as err:
+        raise UsageError(str(err)) from None
+    try:
+        check_model_available(args.encoder)
+    except EncoderError as err:
+        raise UsageError(f"--encoder {args.encoder}: {err}") from None
+    if getattr(args, "teacher", None) is not None:
+        check_teacher(args)
+
+
+def check_teacher(args) -> None:
+    from envs.language import SETTINGS
+    from ltdt_jax.teachers import TEACHERS
+
+    name = args.teacher
+    if name not in TEACHERS:
+        raise UsageError(f"unknown teacher {name!r} in --teacher: choose one of {', '.join(TEACHERS)}")
+    if name == "aligned" and args.teacher_setting not in SETTINGS:
+        raise UsageError(f"the aligned teacher needs a language setting in --teacher-setting (got "
+                         f"{args.teacher_setting!r}): pass one of {', '.join(SETTINGS)}")
+    if name == "frequency" and (args.teacher_p is None or not 0.0 <= args.teacher_p <= 1.0):
+        raise UsageError(f"the frequency teacher needs a probability in --teacher-p (got {args.teacher_p!r}): "
+                         "pass a number in [0, 1], e.g. 0.2")
+    if name == "llm":
+        check_llm_server(args)
+
+
+def check_llm_server(args) -> None:
+    """The LLM teacher's options, and that something listens at its URL (a closed port fails now,
+    not after training)."""
+    import socket
+    import urllib.parse
+
+    from ltdt_jax.teachers import make_teacher
+
+    try:
+        make_teacher("llm", get_spec(args.env), pool=args.pool or get_spec(args.env).pool_path,
+                     **resolve_teacher_options(args, "llm", None))
+    except ValueError as err:
+        raise UsageError(f"--teacher llm: {err}") from None
+    url = urllib.parse.urlparse(args.llm_base_url)
+    port = url.port or (443 if url.scheme == "https" else 80)
+    try:
+        socket.create_connection((url.hostname, port), timeout=5.0).close()
+    except OSError as err:
+        raise UsageError(f"nothing answers at {args.llm_base_url} ({type(err).__name__}: {err}) in --llm-base-url: "
+                         "start the server, or pass the URL of a running OpenAI-compatible API") from None
+
+
+def resolve_teacher_options(args, name: str, options: Mapping | None) -> dict:
+    """A teacher's options: the command's own (``options``), else those its flags give. Everything
+    here but the API key's variable changes what the teacher says, so it is in the cache key."""
+    flags = {}
+    if name == "llm":
+        flags = dict(base_url=args.llm_base_url, model=args.llm_model, api_key_env=args.llm_api_key_env)
+    elif name == "aligned" and getattr(args, "teacher_setting", None) is not None:
+        flags = {"setting": args.teacher_setting}
+    elif name == "frequency" and getattr(args, "teacher_p", None) is not None:
+        flags = {"p": args.teacher_p}
+    return dict(flags, **(options or {}))
+
+
 def run_dir_for(args, command: str) -> Path:
     run_dir = args.run_dir or Path("runs") / f"{command}-{args.env}-{args.preset}"
     run_dir.mkdir(parents=True, exist_ok=True)
+    if not getattr(args, "coordinator", None):  # the processes of one multi-process run share it
+        from experiments.lock import lock_run_dir
+
+        lock_run_dir(run_dir)
     config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
     write_json(run_dir / "config.json", {"command": command, **config})
     return run_dir
@@ -360,14 +463,13 @@ class Context:
             from ltdt_jax.config import PRESETS as MODEL_PRESETS
             from ltdt_jax.parallel import mesh_shape
 
-            batch = sizes.train_overrides.get("batch_size", MODEL_PRESETS[sizes.model_preset]["train"]["batch_size"])
+            batch = getattr(args, "batch_size", None) or sizes.train_overrides.get(
+                "batch_size", MODEL_PRESETS[sizes.model_preset]["train"]["batch_size"])
             try:
                 mesh_shape(args.parallel, len(self.seeds), batch, jax.device_count())
             except ValueError as err:
-                raise UsageError(f"--parallel {args.parallel}: {err}") from None
+                raise UsageError(f"--parallel {args.parallel}: {err} (--batch-size sets the batch size)") from None
         self.eval_episodes = args.eval_episodes or sizes.eval_episodes
-        self.run_dir = run_dir_for(args, command)
-        self.data_root = Path(args.data_dir) if args.data_dir else self.run_dir / "data"
         self.progress = not args.no_progress
         self._encoder = None
         from envs.language import load_pool
@@ -376,6 +478,9 @@ class Context:
         self.pool = load_pool(self.pool_path)
         self.eval_pool_path = Path(getattr(args, "eval_pool", None) or self.pool_path)  # --eval-pool
         self.eval_pool = self.pool if self.eval_pool_path == self.pool_path else load_pool(self.eval_pool_path)
+        # Last: the run directory (and its lock) exists only once every check has passed.
+        self.run_dir = run_dir_for(args, command)
+        self.data_root = Path(args.data_dir) if args.data_dir else self.run_dir / "data"
 
     @property
     def encoder(self):
@@ -518,6 +623,8 @@ class Context:
             steps = self.args.train_steps if not adapt else max(1, self.args.train_steps // 10)
         if steps:
             train_overrides["num_steps"] = steps
+        if getattr(self.args, "batch_size", None) and not adapt:
+            train_overrides["batch_size"] = self.args.batch_size
         if sizes.model_preset == "tiny" or adapt:
             # Small runs: warm up over a tenth of the run at most.
             n = train_overrides.get("num_steps", 0)
@@ -806,10 +913,35 @@ def line_figure(rows: list[dict], x_key: str, series_key: str | None, metric: st
     return draw
 
 
+def expected_errors() -> tuple[type[BaseException], ...]:
+    """The failures a command reports in one line (exit code 1): their messages say what is wrong,
+    where, and how to fix it. Anything else is a bug and keeps its traceback."""
+    from envs.language import PoolError
+    from ltdt_jax.data import DatasetError
+    from ltdt_jax.embedding import EncoderError
+    from ltdt_jax.errors import RunError
+
+    return PoolError, DatasetError, EncoderError, RunError
+
+
 def main_guard(run: Callable[[Sequence[str] | None], Any], argv=None):
-    """Run a command; turn a UsageError into a one-line message and exit code 2."""
+    """Run a command; an expected failure ends in one line ``error: <what> in <where>: <fix>``,
+    with exit code 2 for bad input (``UsageError``) and 1 for a failed run; ``--debug`` raises it
+    with its traceback instead."""
+    debug = "--debug" in (sys.argv[1:] if argv is None else list(argv))
     try:
         return run(argv)
-    except UsageError as err:
-        print(f"error: {err}", file=sys.stderr)
-        raise SystemExit(2)
+    except Exception as err:
+        code = 2 if isinstance(err, UsageError) else 1 if isinstance(err, expected_errors()) else None
+        if code is None:
+            raise
+        if debug:
+            import traceback
+
+            traceback.print_exc()
+        print(f"error: {one_line(err)}", file=sys.stderr)
+        raise SystemExit(code)
+
+
+def one_line(err: BaseException) -> str:
+    return " ".join(str(err).split())

@@ -196,6 +196,52 @@ def resolve_model(model: str | os.PathLike) -> tuple[str, str]:
     return name, (name if "/" in name else f"sentence-transformers/{name}")
 
 
+class EncoderError(OSError):
+    """The sentence encoder cannot be found or loaded; the message names it and the fix."""
+
+
+def _offline() -> bool:
+    # The encoder sets HF_HUB_OFFLINE=1 unless the caller chose otherwise (see _load_model).
+    return os.environ.get("HF_HUB_OFFLINE", "1") not in ("", "0", "false", "False")
+
+
+def _in_hub_cache(repo_id: str) -> bool:
+    """Whether the local Hugging Face cache holds a snapshot of ``repo_id`` (no import of the hub)."""
+    roots = [os.environ.get("HF_HUB_CACHE"), os.environ.get("HUGGINGFACE_HUB_CACHE"),
+             os.path.join(os.environ["HF_HOME"], "hub") if os.environ.get("HF_HOME") else None,
+             os.path.expanduser("~/.cache/huggingface/hub")]
+    folder = "models--" + repo_id.replace("/", "--")
+    for root in filter(None, roots):
+        snapshots = Path(root) / folder / "snapshots"
+        if snapshots.is_dir() and any(snapshots.iterdir()):
+            return True
+    try:  # an unusual cache layout: ask the hub library itself
+        from huggingface_hub import try_to_load_from_cache
+    except ImportError:
+        return False
+    return any(isinstance(try_to_load_from_cache(repo_id, f), str) for f in ("modules.json", "config.json"))
+
+
+def check_model_available(model: str | os.PathLike) -> None:
+    """Refuse, before any work, a model that is neither a model folder nor loadable offline.
+
+    Cheap: nothing is loaded and torch is not imported. Raises ``EncoderError``.
+    """
+    name = os.fspath(model)
+    try:
+        target, model_id = resolve_model(name)
+    except (ValueError, ImportError) as err:
+        raise EncoderError(str(err)) from None
+    if Path(target).is_dir() or not _offline():
+        return  # a folder; or downloads are allowed, so the hub decides later
+    if not (_in_hub_cache(model_id) or _in_hub_cache(name)):
+        raise EncoderError(
+            f"sentence-transformers model {name!r} is neither a model folder nor in the local Hugging Face "
+            "cache (HF_HUB_OFFLINE=1, so nothing is downloaded): pass a local model folder, or download "
+            "it once with HF_HUB_OFFLINE=0 and network access"
+        )
+
+
 class SentenceEncoder:
     """A frozen sentence-transformers encoder behind an on-disk cache.
 
@@ -271,7 +317,7 @@ class SentenceEncoder:
                 else "check the model name and the network"
             )
             detail = " ".join(str(err).split())  # library messages span lines; keep one
-            raise OSError(
+            raise EncoderError(
                 f"cannot load sentence-transformers model {self.model_name!r} ({type(err).__name__}: "
                 f"{detail}); {hint}"
             ) from None
