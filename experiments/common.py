@@ -3,6 +3,7 @@ in a run directory, and results files.
 
 A run directory holds
 
+    .lock                             held by the command running in it (experiments/lock.py)
     config.json                       the command's arguments
     data/<key>/<setting>/             datasets (or, with --data-dir, a shared cache elsewhere)
     agents/<key>/                     one agent per (data, config): checkpoints, metrics.jsonl
@@ -11,7 +12,9 @@ A run directory holds
 
 Every stage is keyed by a hash of what determines it, written atomically, and skipped when it is
 already there, so an interrupted sweep resumes with the same command; a half-trained agent
-continues from its checkpoint.
+continues from its checkpoint. Keys hold content (a dataset's checksums), never paths, so a run
+directory can be moved or copied; evaluation files carry a checksum, and a damaged one is computed
+again.
 """
 from __future__ import annotations
 
@@ -393,6 +396,48 @@ def _json_default(x):
     raise TypeError(f"cannot serialise {type(x)}")
 
 
+def write_checked_json(path: Path, obj: Mapping) -> None:
+    """``write_json`` with a checksum of the content, which ``read_checked_json`` verifies."""
+    write_json(path, {**obj, "checksum": digest(obj)})
+
+
+def read_checked_json(path: Path, log: Callable[[str], None] | None = None) -> dict | None:
+    """The content of a ``write_checked_json`` file; None when there is none, or when it is damaged
+    (truncated, edited, or older than its checksum), which is logged with the file's name, so the
+    caller computes it again."""
+    if not path.is_file():
+        return None
+    try:
+        obj = json.loads(path.read_text())
+        checksum = obj.pop("checksum")
+        intact = checksum == digest(obj)
+    except (OSError, ValueError, KeyError, AttributeError, TypeError) as err:
+        intact, checksum = False, f"{type(err).__name__}"
+    if not intact:
+        if log is not None:
+            log(f"{path} is damaged (it does not match its checksum: {checksum}); computing it again")
+        return None
+    return obj
+
+
+def said_by(options: Mapping) -> dict:
+    """The options that change what a teacher says (the cache key's part): all but where the API key is."""
+    return {k: v for k, v in options.items() if k != "api_key_env"}
+
+
+def check_teacher_failures(teacher) -> None:
+    """A teacher whose requests failed too often over the whole evaluation stops the run."""
+    check = getattr(teacher, "check_failures", None)
+    if check is not None:
+        check(final=True)
+
+
+def failed_request_share(evaluation: Mapping) -> float:
+    """The share of a teacher's requests that failed (0 for teachers that send none)."""
+    stats = evaluation.get("teacher_stats") or {}
+    return float(stats.get("failures", 0)) / stats["calls"] if stats.get("calls") else 0.0
+
+
 def digest(obj: Any) -> str:
     return hashlib.sha256(json.dumps(obj, sort_keys=True, default=_json_default).encode()).hexdigest()[:12]
 
@@ -640,16 +685,21 @@ class Context:
         """Train (or resume, or reuse) the agents of all seeds on a dataset; returns the agent dir."""
         from ltdt_jax.checkpoint import Checkpointer, load_agent
         from ltdt_jax.config import to_dict
-        from ltdt_jax.data import load_dataset
+        from ltdt_jax.data import DatasetError, content_checksums, load_dataset
         from ltdt_jax.train import train
 
-        dataset = load_dataset(dataset_path)
+        try:
+            dataset = load_dataset(dataset_path)
+        except DatasetError as err:
+            raise DatasetError(f"{err}, in dataset {dataset_path}: delete that folder to generate it again") from None
         model_cfg, train_cfg = self.configs(dataset, adapt=adapt)
-        key = digest({"data": str(dataset_path.resolve()), "model": to_dict(model_cfg), "train": to_dict(train_cfg),
-                      "seeds": self.seeds, "init": str(init_from) if init_from else None})
+        # Keyed on the dataset's content and the base agent's key, never on a path: a run directory
+        # can be moved, copied or shared and is reused as it is.
+        key = digest({"data": content_checksums(dataset_path), "model": to_dict(model_cfg),
+                      "train": to_dict(train_cfg), "seeds": self.seeds, "init": init_from.name if init_from else None})
         agent_dir = self.run_dir / "agents" / f"{name}-{key}"
         done = agent_dir / "DONE"
-        if done.is_file():
+        if done.is_file() and self.finished(agent_dir, train_cfg.num_steps):
             return agent_dir
         init_params = None
         if init_from is not None:
@@ -658,7 +708,7 @@ class Context:
         atlas = self.atlas() if model_cfg.state_encoder == "tiles" else None
         with self.times("training"):
             result = train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
-                           init_params=init_params, extra_meta={"agent": name}, progress=self.progress,
+                           init_params=init_params, extra_meta={"agent": name}, progress=self.progress, log=self.log,
                            tensorboard=tblog.enabled(self.args),
                            # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
                            parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
@@ -668,6 +718,17 @@ class Context:
         write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
         return agent_dir
 
+    def finished(self, agent_dir: Path, num_steps: int) -> bool:
+        """Whether a DONE agent still has its final checkpoint; if not, DONE is removed (and the
+        agent trained again, from the latest checkpoint left, if any)."""
+        from ltdt_jax.checkpoint import has_step
+
+        if has_step(agent_dir / "checkpoints", num_steps):
+            return True
+        self.log(f"{agent_dir} is marked DONE but its checkpoint of step {num_steps} is missing; training it again")
+        (agent_dir / "DONE").unlink()
+        return False
+
     # -- evaluation ----------------------------------------------------------------------------
     def teacher(self, name: str, eval_pool: Path | None = None, **options):
         """The evaluation teacher ``name``, wording from the test split of ``eval_pool`` (default:
@@ -675,11 +736,8 @@ class Context:
         from envs.language import load_pool
         from ltdt_jax.teachers import make_teacher
 
-        if name == "llm":
-            a = self.args
-            options = dict(dict(base_url=a.llm_base_url, model=a.llm_model, api_key_env=a.llm_api_key_env), **options)
         pool = self.eval_pool if eval_pool is None or Path(eval_pool) == self.eval_pool_path else load_pool(eval_pool)
-        return make_teacher(name, self.spec, pool=pool, **options)
+        return make_teacher(name, self.spec, pool=pool, **resolve_teacher_options(self.args, name, options))
 
     def evaluation(self, agent_dir: Path, task_set: str, teacher: str, teacher_options: Mapping | None = None,
                    eval_offset: int = EVAL_SEED_OFFSET, eval_pool: Path | None = None) -> dict:
@@ -688,33 +746,34 @@ class Context:
         from ltdt_jax.checkpoint import load_agent
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
-        options = dict(teacher_options or {})
+        options = resolve_teacher_options(self.args, teacher, teacher_options)
         task_set = self.spec.eval_task_set(task_set, disturbances=not self.args.no_disturbances)
         eval_pool = Path(eval_pool) if eval_pool is not None else self.eval_pool_path
-        key_fields = {"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": options,
-                      "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder}
-        if eval_pool != self.pool_path:  # the training pool is in the agent's name already; old keys stay valid
-            key_fields["eval_pool"] = file_digest(eval_pool)
-        key = digest(key_fields)
+        key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": said_by(options),
+                      "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder,
+                      "pool": file_digest(eval_pool)})  # the pool the teacher words its feedback from
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
-        if out.is_file():
-            return json.loads(out.read_text())
+        cached = read_checked_json(out, self.log)
+        if cached is not None:
+            return cached
         model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
         env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}))
         seeds = [eval_offset + i for i in range(self.eval_episodes)]
+        teacher_obj = self.teacher(teacher, eval_pool=eval_pool, **options)
         with self.times("evaluation"):
             report = evaluate(
                 self.args.env, ModelPolicy(model_cfg, params, stats), seeds, self.encoder,
-                teacher=self.teacher(teacher, eval_pool=eval_pool, **options), env_kwargs=env_kwargs,
+                teacher=teacher_obj, env_kwargs=env_kwargs,
                 target_return=train_cfg.target_return, return_scale=train_cfg.return_scale,
                 context_len=model_cfg.context_len, combine=self.args.combine, progress=self.progress,
                 max_envs=self.args.eval_max_envs,
                 workers=getattr(self.args, "eval_workers", None),
             )
+        check_teacher_failures(teacher_obj)
         result = {"agent": agent_dir.name, "teacher": teacher, "teacher_options": options, "task_set": task_set,
                   "eval_pool": str(eval_pool), "episodes": report.episodes, "per_agent": report.per_agent,
                   "overall": report.overall, "teacher_stats": report.teacher_stats}
-        write_json(out, result)
+        write_checked_json(out, result)
         tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps, tblog.enabled(self.args))
         return result
 
@@ -774,6 +833,7 @@ def summary_row(label: Mapping[str, Any], evaluation: Mapping) -> dict:
         row[f"{metric}_mean"] = s["mean"]
         row[f"{metric}_std"] = s["std"]
         row[f"{metric}_ci95"] = s["ci95"]
+    row["teacher_failed_requests"] = failed_request_share(evaluation)
     row["runs"] = evaluation["overall"]["return"]["n"]
     row["episodes_per_run"] = len(evaluation["episodes"]) // max(row["runs"], 1)
     for metric in ("return", "success"):  # the error bar of a figure with fewer than 3 runs
@@ -788,7 +848,7 @@ def episode_rows(label: Mapping[str, Any], evaluation: Mapping) -> list[dict]:
 
 def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str) -> str:
     label_keys = [k for k in rows[0] if not any(k.endswith(s) for s in ("_mean", "_std", "_ci95", "_episode_se"))
-                  and k not in ("runs", "episodes_per_run")] if rows else []
+                  and k not in ("runs", "episodes_per_run", "teacher_failed_requests")] if rows else []
     lines = [f"# {command}: {meta.get('env', '')} ({meta.get('preset', '')})", ""]
     lines.append(" ".join(f"{k}={v}" for k, v in meta.items() if k not in ("env", "preset")))
     lines.append("")
@@ -813,6 +873,7 @@ def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str)
                      f"{MIN_RUNS_FOR_CI} runs: a confidence interval over runs would be meaningless).")
     else:
         lines.append("Mean over runs (seeds); ± is the 95% confidence half-width over runs.")
+    lines.append(failed_requests_line(rows))
     if meta.get("preset") == "smoke":
         lines += ["", SMOKE_NOTES.get(meta.get("env"), SMOKE_PLUMBING)]
     return "\n".join(lines) + "\n"
@@ -847,6 +908,11 @@ def error_bars(rows: list[dict], metric: str) -> tuple[list[float], str]:
 
 def _axis_label(metric: str) -> str:
     return {"success": "success rate", "return": "return"}.get(metric, metric.replace("_", " "))
+
+
+def failed_requests_line(rows: list[dict]) -> str:
+    shares = [r.get("teacher_failed_requests", 0.0) for r in rows]
+    return f"Failed teacher requests: at most {max(shares, default=0.0):.1%} of an evaluation's requests."
 
 
 def bar_figure(rows: list[dict], label_key, metric: str, title: str):

@@ -18,7 +18,6 @@ seeds and the binomial standard error of the pooled proportion.
 from __future__ import annotations
 
 import dataclasses
-import json
 import math
 from pathlib import Path
 from typing import Sequence
@@ -27,7 +26,7 @@ import numpy as np
 
 from envs.registry import KNOWN_ENVS
 from experiments.common import (EVAL_SEED_OFFSET, LABELS, Context, UsageError, base_parser, check_common, digest,
-                                main_guard, write_atomic, write_json)
+                                main_guard, read_checked_json, write_atomic, write_checked_json, write_json)
 
 SETTINGS = ("none", "template_h")
 MISTAKES = ("navigation", "pick_drop", "bin")  # envs.homegrid.behaviour.MISTAKE_KINDS
@@ -191,8 +190,9 @@ def score_agent(ctx: Context, agent_dir: Path, setting: str, probes: Sequence[Pr
     key = digest({"agent": agent_dir.name, "probes": probe_key, "history": ctx.args.history,
                   "encoder": ctx.args.encoder, "combine": ctx.args.combine})
     out = ctx.run_dir / "eval" / f"{agent_dir.name}--mistakes-{key}.json"
-    if out.is_file():
-        return json.loads(out.read_text())
+    cached = read_checked_json(out, ctx.log)
+    if cached is not None:
+        return cached
     model_cfg, train_cfg, params, stats, _ = load_agent(agent_dir / "checkpoints")
     teacher = ctx.teacher("aligned", setting=setting)  # the agent's own training language, test wording
     contexts, last_words = probe_contexts(probes, ctx.spec, ctx.encoder, teacher, model_cfg.context_len,
@@ -201,7 +201,7 @@ def score_agent(ctx: Context, agent_dir: Path, setting: str, probes: Sequence[Pr
     actions = next_actions(ModelPolicy(model_cfg, params, stats), contexts)
     result = {"agent": agent_dir.name, "setting": setting, "actions": actions.tolist(),
               "language_after_mistake": last_words}
-    write_json(out, result)
+    write_checked_json(out, result)
     return result
 
 

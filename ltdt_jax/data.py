@@ -197,6 +197,18 @@ def write_dataset(dataset: Dataset, path: str | os.PathLike, overwrite: bool = F
     return path
 
 
+def content_checksums(path: str | os.PathLike) -> dict[str, str]:
+    """{array name: SHA-256} of a dataset directory, from its meta.json (nothing else is read): what
+    a cache keys on, so that a moved or copied dataset keeps its key."""
+    meta_file = Path(path) / "meta.json"
+    try:
+        entries = json.loads(meta_file.read_text())["arrays"]
+        return {name: entry["sha256"] for name, entry in sorted(entries.items())}
+    except (OSError, ValueError, KeyError, TypeError) as err:
+        raise DatasetError(f"{meta_file} cannot be read ({type(err).__name__}: {err}): delete {Path(path)} "
+                           "to generate the dataset again") from None
+
+
 def load_dataset(path: str | os.PathLike, verify_checksums: bool = True) -> Dataset:
     """Read and validate a dataset directory; every problem raises ``DatasetError``."""
     path = Path(path)

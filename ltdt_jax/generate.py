@@ -11,9 +11,11 @@ written in the core dataset format.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import multiprocessing as mp
 import os
 import pickle
+import sys
 import uuid
 from pathlib import Path
 from typing import Any, Iterable, Mapping, Sequence
@@ -87,24 +89,51 @@ def rollout(env, behaviour, seed: int, max_steps: int, observation_text: bool = 
 _WORKER: dict[str, Any] = {}
 
 
+_ROLLOUT_MAGIC = b"ltdt-rollout-1\n"  # then the SHA-256 of the pickle, then the pickle
+
+
+def read_cached_rollout(path: Path) -> Trajectory | None:
+    """A cached trajectory; None when there is none or when the file is damaged (said on stderr,
+    naming the file), so that the seed is rolled out again (rollouts are deterministic)."""
+    if not path.is_file():
+        return None
+    data = path.read_bytes()
+    head, digest, payload = data[:len(_ROLLOUT_MAGIC)], data[len(_ROLLOUT_MAGIC):len(_ROLLOUT_MAGIC) + 32], \
+        data[len(_ROLLOUT_MAGIC) + 32:]
+    if head == _ROLLOUT_MAGIC and hashlib.sha256(payload).digest() == digest:
+        try:
+            traj = pickle.loads(payload)
+            if isinstance(traj, Trajectory):
+                return traj
+        except Exception:  # noqa: BLE001 - a checksummed pickle that fails to load is damaged too
+            pass
+    print(f"rollout cache file {path} is damaged (or from an older version); rolling its seed out again",
+          file=sys.stderr, flush=True)
+    return None
+
+
+def write_cached_rollout(path: Path, traj: Trajectory) -> None:
+    """Atomically: a killed worker never leaves a half-written file."""
+    payload = pickle.dumps(traj)
+    tmp = path.with_name(f".{path.stem}.{uuid.uuid4().hex[:6]}.tmp")
+    tmp.write_bytes(_ROLLOUT_MAGIC + hashlib.sha256(payload).digest() + payload)
+    os.replace(tmp, path)
+
+
 def _worker_rollout(job: tuple) -> Trajectory:
     env_name, env_kwargs, behaviour_kwargs, seed, max_steps, cache_dir = job
     if cache_dir is not None:
-        cached = Path(cache_dir) / f"{seed}.pkl"
-        if cached.is_file():
-            with open(cached, "rb") as f:
-                return pickle.load(f)
+        cached = read_cached_rollout(Path(cache_dir) / f"{seed}.pkl")
+        if cached is not None:
+            return cached
     key = repr((env_name, sorted(env_kwargs.items()), sorted(behaviour_kwargs.items())))
     if _WORKER.get("key") != key:
         spec = get_spec(env_name)
         _WORKER.update(key=key, spec=spec, env=spec.make_env(**env_kwargs),
                        behaviour=spec.make_behaviour(**behaviour_kwargs))
     traj = rollout(_WORKER["env"], _WORKER["behaviour"], seed, max_steps, _WORKER["spec"].observation_text)
-    if cache_dir is not None:  # atomic: a killed worker never leaves a half-written file
-        tmp = Path(cache_dir) / f".{seed}.{uuid.uuid4().hex[:6]}.tmp"
-        with open(tmp, "wb") as f:
-            pickle.dump(traj, f)
-        os.replace(tmp, Path(cache_dir) / f"{seed}.pkl")
+    if cache_dir is not None:
+        write_cached_rollout(Path(cache_dir) / f"{seed}.pkl", traj)
     return traj
 
 

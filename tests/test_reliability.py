@@ -125,3 +125,181 @@ def test_batch_size_flag_sets_the_train_batch():
     dataset = random_dataset(state_shape=ctx.spec.state_shape, action_heads=ctx.spec.action_heads)
     assert ctx.configs(dataset)[1].batch_size == 16
     assert ctx.configs(dataset, adapt=True)[1].batch_size != 16  # adaptation keeps its preset's
+
+
+# -- run directories: moved, damaged, shared ---------------------------------------------------
+
+SETTINGS = ["--settings", "none", "pool_hf"]
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    """A finished tiny rq1 run (two settings); tests that change it work on a copy."""
+    from experiments import rq1
+
+    run_dir = tmp_path_factory.mktemp("finished") / "run"
+    rq1.run(["--env", "toy", "--run-dir", str(run_dir), *SETTINGS, *FAST])
+    return run_dir
+
+
+def copy_run(finished_run, tmp_path) -> Path:
+    target = tmp_path / "moved" / "run"
+    shutil.copytree(finished_run, target)
+    return target
+
+
+@pytest.fixture
+def record_work(monkeypatch):
+    """Count the calls of train and evaluate (still doing the work)."""
+    import ltdt_jax.evaluate
+    import ltdt_jax.train
+
+    calls = []
+    real_train, real_evaluate = ltdt_jax.train.train, ltdt_jax.evaluate.evaluate
+    monkeypatch.setattr(ltdt_jax.train, "train", lambda *a, **k: (calls.append(("train", Path(a[3]).name)),
+                                                                  real_train(*a, **k))[1])
+    monkeypatch.setattr(ltdt_jax.evaluate, "evaluate", lambda *a, **k: (calls.append(("evaluate",)),
+                                                                        real_evaluate(*a, **k))[1])
+    return calls
+
+
+def rows_of(run_dir):
+    return json.loads((run_dir / "results.json").read_text())["rows"]
+
+
+def test_a_copied_run_directory_is_reused_as_it_is(finished_run, tmp_path, record_work):
+    from experiments import rq1
+
+    moved = copy_run(finished_run, tmp_path)
+    rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
+    assert record_work == []
+    assert rows_of(moved) == rows_of(finished_run)
+
+
+def test_done_agent_without_its_checkpoint_is_trained_again(finished_run, tmp_path, record_work, capsys):
+    from experiments import rq1
+
+    moved = copy_run(finished_run, tmp_path)
+    agent = next((moved / "agents").glob("rq1-none-*"))
+    shutil.rmtree(agent / "checkpoints")
+    for f in (moved / "eval").glob(f"{agent.name}--*"):
+        f.unlink()
+    rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
+    assert [c for c in record_work if c[0] == "train"] == [("train", agent.name)]
+    assert "checkpoint of step 40 is missing" in capsys.readouterr().err
+    assert rows_of(moved) == rows_of(finished_run)  # training is deterministic
+
+
+def test_a_damaged_evaluation_file_is_named_and_computed_again(finished_run, tmp_path, record_work, capsys):
+    from experiments import rq1
+
+    moved = copy_run(finished_run, tmp_path)
+    damaged = sorted((moved / "eval").glob("*.json"))
+    damaged[0].write_text(damaged[0].read_text()[:100])  # truncated
+    text = damaged[1].read_text()
+    damaged[1].write_text(text.replace('"return": ', '"return": 1', 1))  # a digit more, still valid JSON
+    rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
+    err = capsys.readouterr().err
+    assert str(damaged[0]) in err and str(damaged[1]) in err
+    assert record_work == [("evaluate",), ("evaluate",)]
+    assert rows_of(moved) == rows_of(finished_run)
+
+
+def test_a_damaged_dataset_is_refused_in_one_line_naming_the_file(finished_run, tmp_path, capsys):
+    from experiments import rq1
+
+    moved = copy_run(finished_run, tmp_path)
+    states = next((moved / "data").glob("*/none/states.npy"))
+    data = bytearray(states.read_bytes())
+    data[-5] ^= 0xFF
+    states.write_bytes(bytes(data))
+    with pytest.raises(SystemExit) as exit_info:
+        rq1.main(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
+    assert exit_info.value.code == 1
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("error: ") and str(states) in last and "delete" in last
+
+
+def test_a_second_process_on_a_run_directory_is_refused(tmp_path, capsys):
+    from experiments import rq1
+
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import sys, time; from experiments.lock import lock_run_dir; "
+         "lock_run_dir(sys.argv[1]); print('locked', flush=True); time.sleep(60)", str(run_dir)],
+        cwd=ROOT, env=dict(os.environ, PYTHONPATH=str(ROOT)), stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "locked"
+        with pytest.raises(SystemExit) as exit_info:
+            rq1.main(["--env", "toy", "--run-dir", str(run_dir), *SETTINGS, *FAST])
+        assert exit_info.value.code == 1
+        last = capsys.readouterr().err.strip().splitlines()[-1]
+        assert "in use by process" in last and str(holder.pid) in last and "--run-dir" in last
+        assert not (run_dir / "agents").exists()
+    finally:
+        holder.kill()
+        holder.wait()
+
+
+# -- the LLM teacher in a run -------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def chat_server():
+    import threading
+    import http.server
+
+    from test_teachers import ChatHandler
+
+    httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), ChatHandler)
+    httpd.daemon_threads = True
+    httpd.requests, httpd.lock = [], threading.Lock()
+    threading.Thread(target=httpd.serve_forever, daemon=True).start()
+    yield f"http://127.0.0.1:{httpd.server_address[1]}"
+    httpd.shutdown()
+    httpd.server_close()
+
+
+def test_llm_url_and_model_key_the_evaluation_and_failures_stop_the_run(finished_run, tmp_path, chat_server,
+                                                                        capsys):
+    from experiments import rq1
+
+    moved = copy_run(finished_run, tmp_path)
+    argv = ["--env", "toy", "--run-dir", str(moved), "--settings", "none", *FAST, "--teacher", "llm"]
+    rq1.run([*argv, "--llm-base-url", f"{chat_server}/good/v1", "--llm-model", "a"])
+    good = set((moved / "eval").glob("*--llm-*.json"))
+    assert len(good) == 1
+    assert rows_of(moved)[0]["teacher_failed_requests"] == 0.0
+    assert "teacher_failed_requests" in (moved / "results.csv").read_text().splitlines()[0]
+    assert "Failed teacher requests" in (moved / "summary.md").read_text()
+    rq1.run([*argv, "--llm-base-url", f"{chat_server}/good/v1", "--llm-model", "b"])
+    rq1.run([*argv, "--llm-base-url", f"{chat_server}/quiet/v1", "--llm-model", "a"])
+    assert len(set((moved / "eval").glob("*--llm-*.json"))) == 3  # neither answer is reused for another
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_info:  # the port answers, but every request fails
+        rq1.main([*argv, "--llm-base-url", f"{chat_server}/error/v1", "--llm-model", "a"])
+    assert exit_info.value.code == 1
+    last = capsys.readouterr().err.strip().splitlines()[-1]
+    assert last.startswith("error: ") and f"{chat_server}/error/v1/chat/completions" in last and "HTTP 500" in last
+    assert len(set((moved / "eval").glob("*--llm-*.json"))) == 3  # the failed evaluation is not kept
+
+
+# -- messages -------------------------------------------------------------------------------------
+
+
+def test_a_damaged_rollout_cache_file_is_named_and_rolled_out_again(tmp_path, capfd):
+    from ltdt_jax.generate import collect
+
+    first = collect("toy", "rq1", range(4), cache_dir=tmp_path, progress=False)
+    flipped = tmp_path / "1.pkl"
+    data = bytearray(flipped.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    flipped.write_bytes(bytes(data))
+    truncated = tmp_path / "2.pkl"
+    truncated.write_bytes(truncated.read_bytes()[:40])
+    again = collect("toy", "rq1", range(4), cache_dir=tmp_path, progress=False)
+    err = capfd.readouterr().err
+    assert str(flipped) in err and str(truncated) in err
+    for a, b in zip(first, again):
+        assert a.seed == b.seed and (a.states == b.states).all() and (a.actions == b.actions).all()
