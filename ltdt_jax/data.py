@@ -218,7 +218,7 @@ def load_dataset(path: str | os.PathLike, verify_checksums: bool = True) -> Data
     try:
         meta = json.loads(meta_file.read_text())
         texts = json.loads((path / "texts.json").read_text())
-    except (OSError, json.JSONDecodeError) as err:
+    except (OSError, ValueError) as err:  # ValueError: JSONDecodeError, UnicodeDecodeError (damaged bytes)
         raise DatasetError(f"{path}: cannot read meta.json / texts.json: {err}") from None
     version = meta.get("schema_version")
     if version != SCHEMA_VERSION:

@@ -303,3 +303,16 @@ def test_a_damaged_rollout_cache_file_is_named_and_rolled_out_again(tmp_path, ca
     assert str(flipped) in err and str(truncated) in err
     for a, b in zip(first, again):
         assert a.seed == b.seed and (a.states == b.states).all() and (a.actions == b.actions).all()
+
+
+def test_a_dataset_text_file_with_damaged_bytes_is_a_dataset_error(tmp_path):
+    """Found by the fault injection: invalid UTF-8 in texts.json raised a bare UnicodeDecodeError."""
+    from conftest import random_dataset
+    from ltdt_jax.data import DatasetError, load_dataset, write_dataset
+
+    path = write_dataset(random_dataset(), tmp_path / "d")
+    data = bytearray((path / "texts.json").read_bytes())
+    data[5] = 0xB3
+    (path / "texts.json").write_bytes(bytes(data))
+    with pytest.raises(DatasetError, match=str(path)):
+        load_dataset(path)
