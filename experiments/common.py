@@ -36,9 +36,13 @@ import numpy as np
 
 from envs.registry import KNOWN_ENVS, get_spec
 from ltdt_jax import tblog
+from ltdt_jax.data import json_default
 
 PRESETS = ("smoke", "medium", "paper")
 PARALLEL_MODES = ("none", "data", "seeds", "auto")  # ltdt_jax.parallel.MODES (not imported: no JAX at parse time)
+# Bumped when a teacher's behaviour changes, so that no evaluation cached before is reused:
+# 2: single-head actions compared with the expert's flattened (before, every step was a "mistake").
+TEACHERS_VERSION = 2
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share a seed with training data
 ADAPT_SEED_OFFSET = 2_000_000
 
@@ -383,17 +387,7 @@ def write_atomic(path: Path, text: str) -> None:
 
 
 def write_json(path: Path, obj: Any) -> None:
-    write_atomic(path, json.dumps(obj, indent=1, default=_json_default))
-
-
-def _json_default(x):
-    if isinstance(x, (np.integer, np.floating)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, Path):
-        return str(x)
-    raise TypeError(f"cannot serialise {type(x)}")
+    write_atomic(path, json.dumps(obj, indent=1, default=json_default))
 
 
 def write_checked_json(path: Path, obj: Mapping) -> None:
@@ -439,7 +433,7 @@ def failed_request_share(evaluation: Mapping) -> float:
 
 
 def digest(obj: Any) -> str:
-    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=_json_default).encode()).hexdigest()[:12]
+    return hashlib.sha256(json.dumps(obj, sort_keys=True, default=json_default).encode()).hexdigest()[:12]
 
 
 def file_digest(path: Path) -> str:
@@ -751,7 +745,8 @@ class Context:
         eval_pool = Path(eval_pool) if eval_pool is not None else self.eval_pool_path
         key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": said_by(options),
                       "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder,
-                      "pool": file_digest(eval_pool)})  # the pool the teacher words its feedback from
+                      "pool": file_digest(eval_pool),  # the pool the teacher words its feedback from
+                      "teachers": TEACHERS_VERSION})
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
         cached = read_checked_json(out, self.log)
         if cached is not None:

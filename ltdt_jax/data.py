@@ -281,6 +281,17 @@ def check_compatible(dataset: Dataset, cfg, where: str = "dataset") -> None:
         raise DatasetError(f"{where}: the model reads text observations but the dataset has no obs_text_ids")
 
 
+def json_default(x):
+    """``json.dumps(default=...)`` for NumPy scalars and arrays and paths (metadata and results)."""
+    if isinstance(x, (np.integer, np.floating)):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, Path):
+        return str(x)
+    raise TypeError(f"cannot serialise {type(x)}")
+
+
 def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None) -> Mapping[str, np.ndarray]:
     """The ``stats`` the model reads: state mean/std, or, for tile views rendered through a
     sprite ``atlas``, the per-pixel image statistics and the atlas itself."""

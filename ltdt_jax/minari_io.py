@@ -35,7 +35,8 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ltdt_jax.data import Dataset, DatasetError, load_dataset, tile_image_stats, vector_state_stats
+from ltdt_jax.data import (Dataset, DatasetError, json_default, load_dataset, tile_image_stats,
+                           vector_state_stats)
 
 META_KEY = "ltdt_meta"
 TEXT_FIELDS = ("task", "feedback")
@@ -157,21 +158,11 @@ def to_minari(dataset_path: str | os.PathLike, dataset_id: str, *, author: str |
                 "description and the step's feedback sentence"),
             data_format="hdf5", jpeg_encoding=False,
         )
-        out.storage.update_metadata({META_KEY: json.dumps(meta, default=_json_default)})
+        out.storage.update_metadata({META_KEY: json.dumps(meta, default=json_default)})
     except BaseException:
         shutil.rmtree(where, ignore_errors=True)  # leave no half-written dataset behind
         raise
     return out
-
-
-def _json_default(x):
-    if isinstance(x, (np.integer, np.floating)):
-        return x.item()
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, Path):
-        return str(x)
-    raise TypeError(f"cannot serialise {type(x)}")
 
 
 def minari_meta(dataset) -> dict:

@@ -194,7 +194,9 @@ def _last_was_mistake(last_action: Any, previous_expert: Any) -> bool | None:
     either is unknown (the start of an episode, or an env that gave no expert action)."""
     if last_action is None or previous_expert is None:
         return None
-    return not np.array_equal(np.asarray(last_action), np.asarray(previous_expert))
+    # Flattened: the evaluator's action rows are [A] arrays, a single-head env's expert action an
+    # int (comparing shapes (1,) and () called every step a mistake, so the teacher never kept quiet).
+    return not np.array_equal(np.asarray(last_action).reshape(-1), np.asarray(previous_expert).reshape(-1))
 
 
 _SENTENCE_END = re.compile(r"(?<=[.!?])\s+")

@@ -12,6 +12,7 @@ import pytest
 
 from envs.base import EnvSpec, Feedback
 from envs.language import SETTINGS, load_pool, realise
+from envs.registry import get_spec
 from ltdt_jax.errors import TeacherError
 from ltdt_jax.teachers import TEACHERS, make_teacher, merge, parse_reply, shorten
 
@@ -535,3 +536,34 @@ def test_parse_reply():
     assert parse_reply('{"speak": "maybe", "sentence": "x"}') is None
     assert parse_reply('{"speak": true, "sentence": 3}') is None
     assert parse_reply("no json at all") is None
+
+
+def test_simulated_human_keeps_quiet_on_track_with_single_head_action_rows():
+    """The evaluator passes [A] action rows; a single-head env's expert action is an int. The two
+    must compare equal when they name the same action, or the teacher never stays silent."""
+    from ltdt_jax.teachers import _last_was_mistake
+
+    assert _last_was_mistake(np.array([2]), 2) is False
+    assert _last_was_mistake(np.array([2]), 3) is True
+    assert _last_was_mistake(np.array([1, 2]), np.array([1, 2])) is False
+    spec = get_spec("toy")
+    teacher = make_teacher("simulated-human", spec)
+    teacher.reset(200, 0)
+    env = spec.make_env()
+    infos = []
+    for b in range(200):
+        _, info = env.reset(seed=b)
+        infos.append(info)
+    teacher(infos, None, np.ones(200, bool))
+    follow = [np.array([i["expert_action"]]) for i in infos]
+    stepped = [env_step(spec, b, i["expert_action"]) for b, i in enumerate(infos)]
+    teacher(stepped, follow, np.ones(200, bool))
+    on_track = teacher.stats["on_track_steps"]
+    assert on_track == 200 and teacher.stats["mistake_steps"] == 0
+    assert 0.15 < teacher.stats["on_track_spoke"] / on_track < 0.45  # p_speak_on_track = 0.3
+
+
+def env_step(spec, seed, action):
+    env = spec.make_env()
+    env.reset(seed=seed)
+    return env.step(action)[4]
