@@ -876,13 +876,9 @@ def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str)
 
 SMOKE_PLUMBING = ("This is the smoke preset, a plumbing check: at its sizes the ordering of the settings is noise "
                   "and this table supports no conclusion; `--preset medium` gives the README's results.")
-# Environments whose smoke rq1 was measured to rank pool H+F above no language, as medium does.
-SMOKE_NOTES: dict[str, str] = {
-    # results/smoke-messenger: success 15/40 episodes against 3/40 (Fisher's exact test p < 0.01).
-    "messenger": ("This is the smoke preset: small enough for minutes on a laptop, large enough that pool H+F "
-                  "beat no language in our run (0.38 against 0.08 over 2 x 20 episodes, results/smoke-messenger); "
-                  "the other settings' order is noise here. `--preset medium` gives the README's results."),
-}
+# Environments whose smoke rq1 was measured to rank pool H+F above no language, as medium does:
+# none yet with the corrected simulated-human teacher (TEACHERS_VERSION 2).
+SMOKE_NOTES: dict[str, str] = {}
 
 
 MIN_RUNS_FOR_CI = 3  # below this, a t-interval over runs is meaningless: figures show the episode SE

@@ -227,9 +227,10 @@ def test_error_bars_are_a_ci_over_3_or_more_runs_and_the_episode_se_below():
     assert "0.500 ± 0.050" in text and "standard error over all episodes" in text
 
 
-def test_a_smoke_summary_says_whether_it_supports_a_conclusion():
+def test_a_smoke_summary_says_whether_it_supports_a_conclusion(monkeypatch):
     plumbing = common.summary_markdown("rq1", [_row(2)], {"env": "homegrid", "preset": "smoke"}, "success")
     assert common.SMOKE_PLUMBING in plumbing
+    monkeypatch.setitem(common.SMOKE_NOTES, "messenger", "measured: pool H+F above no language")
     measured = common.summary_markdown("rq1", [_row(2)], {"env": "messenger", "preset": "smoke"}, "success")
-    assert common.SMOKE_NOTES["messenger"] in measured and common.SMOKE_PLUMBING not in measured
+    assert "measured: pool H+F above no language" in measured and common.SMOKE_PLUMBING not in measured
     assert "smoke" not in common.summary_markdown("rq1", [_row(5)], {"env": "homegrid", "preset": "medium"}, "success")
