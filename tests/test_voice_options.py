@@ -228,11 +228,9 @@ def test_eval_pool_words_the_evaluation_and_is_in_its_key_and_meta(tmp_path, mon
     assert seen == [str(get_spec("toy").pool_path), str(TOY_VOICE)]
     files = sorted(p.name for p in (tmp_path / "eval").glob("*.json"))
     assert len(files) == 2  # two cache entries, one per wording
-    # the default's key is what it was before --eval-pool existed: old caches stay valid
-    key = common.digest({"agent": agent.name, "task_set": "rq1", "teacher": "simulated-human", "options": {},
-                         "episodes": contexts["default"].eval_episodes, "offset": common.EVAL_SEED_OFFSET,
-                         "encoder": "all-MiniLM-L6-v2"})
-    assert f"{agent.name}--simulated-human-{key}.json" in files
+    # the same wording again is the same cache entry: nothing is evaluated twice
+    contexts["default"].evaluation(agent, "rq1", "simulated-human")
+    assert len(seen) == 2
     # rq1's voice evaluation with an explicit pool is the same cache entry as --eval-pool's
     contexts["default"].evaluation(agent, "rq1", "simulated-human", eval_pool=TOY_VOICE)
     assert len(seen) == 2
