@@ -22,7 +22,10 @@ def load(name: str):
     folder = HERE / name
     results = json.loads((folder / "results.json").read_text())
     lines = (folder / "command.txt").read_text().splitlines()
-    return results, {"command": lines[0], "wall": lines[1].removeprefix("wall "), "rss": lines[2].removeprefix("peak RSS ")}
+    # "total wall" (where a run was resumed after a kill) is the sum of its parts
+    total = [l.removeprefix("total wall ") for l in lines if l.startswith("total wall ")]
+    wall = total[0] if total else lines[1].removeprefix("wall ")
+    return results, {"command": lines[0], "wall": wall, "rss": lines[2].removeprefix("peak RSS ")}
 
 
 def cell(row: dict, metric: str = "success") -> str:
@@ -50,13 +53,17 @@ def rq1_table() -> list[str]:
 
 
 def line_table(command: str, x_key: str) -> list[str]:
+    """One row per result folder of ``command``: its train silence, then success at each ``x_key``."""
     out = []
     for folder in sorted(HERE.glob(f"{command}-*/results.json")):
         results, info = load(folder.parent.name)
         rows = results["rows"]
-        out.append(f"{folder.parent.name} (train silence {results.get('train_silence', 0)}, "
-                   f"{rows[0]['runs']} x {rows[0]['episodes_per_run']}, {minutes(info['wall'])}):")
-        out.append(" | ".join(f"{r[x_key]}: {cell(r)}" for r in rows))
+        if not out:
+            out += ["| environment | train silence | runs x episodes | " + " | ".join(f"{x_key} = {r[x_key]}" for r in rows)
+                    + " | wall, peak RSS |", "|---" * (len(rows) + 4) + "|"]
+        out.append(f"| {results['env']} | {results.get('train_silence', 0)} | "
+                   f"{rows[0]['runs']} x {rows[0]['episodes_per_run']} | " + " | ".join(cell(r) for r in rows)
+                   + f" | {minutes(info['wall'])}, {info['rss']} |")
     return out
 
 
