@@ -548,24 +548,21 @@ class Context:
 
     # -- data ----------------------------------------------------------------------------------
     def setting_dir(self, setting: str) -> str:
-        """A setting's dataset folder: ``--train-silence`` names its own, except for no language,
-        whose data silence leaves as it is (so its agent is shared)."""
-        p = self.args.train_silence
-        return (setting if p == 0 or setting == "none" else f"{setting}-silence{p:g}") + self.voice_suffix(setting)
+        """A setting's dataset folder: the setting, then a suffix per data option that changes its
+        language (none of them changes no language, so its data and agent are shared)."""
+        o = self.language_options(setting)
+        return (setting + (f"-silence{o['train_silence']:g}" if o["train_silence"] else "")
+                + (f"-noise{o['word_noise']:g}" if o["word_noise"] else "") + ("-mixed" if o["mix_parts"] else "")
+                + ("-styles" if o["pool_styles"] else ""))
 
     def language_options(self, setting: str) -> dict:
-        """``build_dataset``'s new-voice options for a setting: each only where it changes the
+        """``build_dataset``'s language options for a setting, each only where it changes the
         language (none never; --mix-parts where both parts are said; --pool-styles pool settings)."""
         a, parts = self.args, setting.split("_")[-1]
-        return {"word_noise": 0.0 if setting == "none" else getattr(a, "word_noise", 0.0),
+        return {"train_silence": 0.0 if setting == "none" else a.train_silence,
+                "word_noise": 0.0 if setting == "none" else getattr(a, "word_noise", 0.0),
                 "mix_parts": getattr(a, "mix_parts", False) and parts == "hf",
                 "pool_styles": getattr(a, "pool_styles", False) and setting.startswith("pool_")}
-
-    def voice_suffix(self, setting: str) -> str:
-        """The part of a setting's dataset folder that names its new-voice options ("" for none)."""
-        o = self.language_options(setting)
-        return ((f"-noise{o['word_noise']:g}" if o["word_noise"] else "") + ("-mixed" if o["mix_parts"] else "")
-                + ("-styles" if o["pool_styles"] else ""))
 
     def datasets(self, task_set: str, num: int, settings: Sequence[str], seed_offset: int = 0) -> dict[str, Path]:
         """Datasets of ``num`` trajectories of ``task_set`` for each language setting (cached)."""
@@ -596,7 +593,7 @@ class Context:
             for s in wanted:
                 dataset = build_dataset(
                     trajectories, env, s, self.encoder, pool=self.pool, combine=self.args.combine, atlas=atlas,
-                    train_silence=0.0 if s == "none" else self.args.train_silence, **self.language_options(s),
+                    **self.language_options(s),
                     extra_meta={"task_set": task_set, "generator": key_fields,
                                 "kept_only_successful": env in KEEP_SUCCESSFUL_ONLY})
                 write_dataset(dataset, root / dirs[s], overwrite=True)
