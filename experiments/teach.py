@@ -1,6 +1,7 @@
 """Teach a trained agent live: you are its teacher, typing one sentence of feedback per step.
 
     python -m experiments.teach --env homegrid --checkpoint runs/rq1-homegrid-smoke/agents/rq1-pool_hf-<key>
+    python -m experiments.teach --web          # the same, on a page in the browser (pip install -e '.[ui]')
 
 Each step shows the environment (``env.render_text()``, or ALFWorld's text), the task and what the
 agent just did, then reads a line: your feedback for this step, which the agent sees at the
@@ -15,10 +16,18 @@ action you may give guidance. An empty line is silence (the embedding of "", as 
 The context window is the evaluator's (``ltdt_jax.evaluate.ContextBuffer``): the
 last K steps right-aligned, returns-to-go starting at the agent's target return and dropping by
 reward / return_scale, your sentences embedded by the same frozen encoder through its cache.
+One ``TeachingSession`` steps the episode for both the terminal and the page
+(``experiments/teach_web.py``); with ``--record-dir DIR`` it appends every step to a JSONL file
+there as it happens (``python -m experiments.human_report DIR`` summarises them).
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
+import datetime
+import functools
+import json
+import os
 import sys
 from pathlib import Path
 from typing import Any, Mapping, TextIO
@@ -30,6 +39,7 @@ from experiments.common import EVAL_ENV_KWARGS, EVAL_SEED_OFFSET, UsageError, ma
 
 COMMANDS = {":expert": "show the expert's next action as a hint", ":help": "show these commands",
             ":q": "stop the episode"}
+DEFAULT_WEB_RECORD_DIR = Path("runs/teach-recordings")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -38,9 +48,10 @@ COMMANDS = {":expert": "show the expert's next action as a hint", ":help": "show
 
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", required=True, help=f"environment, one of: {', '.join(KNOWN_ENVS)}")
-    p.add_argument("--checkpoint", type=Path, required=True,
-                   help="a trained agent: its directory (runs/<command>/agents/<name>) or its checkpoints/ folder")
+    p.add_argument("--env", default=None, help=f"environment, one of: {', '.join(KNOWN_ENVS)} (required without --web)")
+    p.add_argument("--checkpoint", type=Path, default=None,
+                   help="a trained agent: its directory (runs/<command>/agents/<name>) or its checkpoints/ folder "
+                        "(required without --web; with it, the page's first choice)")
     p.add_argument("--seed", type=int, default=EVAL_SEED_OFFSET,
                    help="episode seed (default %(default)s, the first evaluation seed; training data uses seeds from 0)")
     p.add_argument("--agent", type=int, default=0, help="which of the checkpoint's seed-stacked agents, 0-based (default %(default)s)")
@@ -51,9 +62,30 @@ def parse(argv=None):
                    help="how (hindsight, foresight) pairs are embedded (default: the agent's training data's)")
     p.add_argument("--max-steps", type=int, default=None, help="episode cap (default: the environment's)")
     p.add_argument("--top", type=int, default=3, help="show the agent's N most likely actions with their probabilities (default %(default)s; 0: off)")
+    p.add_argument("--record-dir", type=Path, default=None,
+                   help="append every step to a JSONL file per episode in this folder (default: no recording; "
+                        f"with --web: {DEFAULT_WEB_RECORD_DIR})")
+    p.add_argument("--web", action="store_true", help="teach on a page in the browser instead of the terminal")
+    p.add_argument("--host", default="127.0.0.1", help="with --web: the address to serve on (default %(default)s, this machine only)")
+    p.add_argument("--port", type=int, default=7860, help="with --web: the port (default %(default)s)")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not use JAX's persistent compilation cache (ltdt_jax/compile_cache.py)")
     args = p.parse_args(argv)
+    if args.web:
+        if args.record_dir is None:
+            args.record_dir = DEFAULT_WEB_RECORD_DIR
+        if not 0 < args.port < 65536:
+            raise UsageError(f"--port must be between 1 and 65535, got {args.port}")
+        return args  # the page checks the environment and checkpoint it is given
+    for flag in ("env", "checkpoint"):
+        if getattr(args, flag) is None:
+            raise UsageError(f"--{flag} is required (or pass --web to choose it on a page)")
+    return validate(args)
+
+
+def validate(args):
+    """Check the environment, episode cap, agent index and checkpoint of ``args`` (a UsageError
+    names the flag); returns ``args`` with ``checkpoint`` set to the Orbax folder."""
     if args.env not in KNOWN_ENVS:
         raise UsageError(f"unknown environment {args.env!r}; choose one of: {', '.join(KNOWN_ENVS)}")
     if args.max_steps is not None and args.max_steps < 1:
@@ -78,13 +110,21 @@ def checkpoint_dir(path: Path) -> Path:
                      f"{path / 'checkpoints'}); train an agent first, e.g. python -m experiments.rq1")
 
 
+@functools.lru_cache(maxsize=4)
+def _encoder(name: str, empty: str):
+    """One encoder per (model, silence vector) in a process, so that a page loading agent after
+    agent loads the sentence model once."""
+    from ltdt_jax.embedding import SentenceEncoder
+
+    return SentenceEncoder(name, empty=empty)
+
+
 def load_teachable(args):
     """(spec, model_cfg, train_cfg, ModelPolicy of one agent, encoder, combine, task set, meta)."""
     import jax
 
     from envs.registry import get_spec
     from ltdt_jax.checkpoint import load_agent
-    from ltdt_jax.embedding import SentenceEncoder
     from ltdt_jax.evaluate import ModelPolicy
 
     model_cfg, train_cfg, params, stats, meta = load_agent(args.checkpoint)
@@ -98,7 +138,7 @@ def load_teachable(args):
         raise UsageError(f"the checkpoint holds {len(seeds)} agent(s) (training seeds {seeds}); "
                          f"pass --agent between 0 and {len(seeds) - 1}")
     spec = get_spec(args.env)
-    encoder = SentenceEncoder(args.encoder, empty=data_meta.get("empty_embedding", "encoder"))
+    encoder = _encoder(args.encoder, data_meta.get("empty_embedding", "encoder"))
     trained_model = data_meta.get("embedding_model")
     if trained_model is not None and trained_model != encoder.model_id:
         raise UsageError(f"the agent was trained on embeddings of {trained_model!r}, but --encoder "
@@ -113,7 +153,172 @@ def load_teachable(args):
 
 
 # ---------------------------------------------------------------------------------------------
-# The session
+# The session: one episode stepped for a teacher, shared by the terminal and the page
+
+
+@dataclasses.dataclass(frozen=True)
+class View:
+    """What the teacher sees before typing the sentence of step ``t``."""
+
+    t: int
+    picture: str                 # the environment as text (render_text, ALFWorld's text, or the state)
+    image: np.ndarray | None     # [H, W, 3] uint8 where the environment has a picture (HomeGrid's view)
+    task: str
+    last_action: str | None      # what the agent did at step t - 1, in words
+    last_top: list               # its most likely actions then: [(action in words, probability)]
+    reward: float                # the reward of step t - 1
+    episode_return: float
+    success: bool
+    done: bool                   # the episode is over: the environment ended it or the cap was reached
+
+
+class EpisodeRecorder:
+    """Appends one JSON line per step to ``<dir>/<env>-seed<seed>-<UTC time>.jsonl``; each line is
+    flushed and fsynced before ``write`` returns, so a crash loses at most the step being written.
+    The file is created at the first step, so an episode without steps leaves none."""
+
+    def __init__(self, record_dir: Path, env: str, seed: int):
+        stamp = datetime.datetime.now(datetime.timezone.utc).strftime("%Y%m%dT%H%M%S.%fZ")
+        self.path = Path(record_dir) / f"{env}-seed{seed}-{stamp}.jsonl"
+        self._file = None
+
+    def write(self, line: Mapping[str, Any]) -> None:
+        if self._file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._file = open(self.path, "x", encoding="utf-8")
+            _fsync_dir(self.path.parent)  # the new name survives a crash too
+        self._file.write(json.dumps(line, ensure_ascii=False) + "\n")  # one write per line
+        self._file.flush()
+        os.fsync(self._file.fileno())
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+class TeachingSession:
+    """A loaded agent and its environment; ``start(seed)`` begins an episode, ``observe()`` shows
+    it, ``step(sentence)`` feeds the sentence ("" is silence), lets the agent act and records the
+    step. ``args`` holds what ``parse`` checks (``env``, ``checkpoint``, ``agent``, ...)."""
+
+    def __init__(self, args):
+        from envs.language import load_pool
+
+        self.args = args
+        (self.spec, self.model_cfg, self.train_cfg, self.policy, self.encoder, self.combine,
+         self.task_set, self.meta) = load_teachable(args)
+        self.pool = load_pool(self.spec.pool_path)
+        env_kwargs = dict(self.spec.tasks[self.task_set].env_kwargs, **EVAL_ENV_KWARGS.get(args.env, {}))
+        self.env = self.spec.make_env(**env_kwargs)
+        self.max_steps = args.max_steps or self.spec.max_episode_steps
+        self.agent_name = self.meta.get("agent", Path(args.checkpoint).parent.name)
+        self.recorder: EpisodeRecorder | None = None
+        self.seed: int | None = None
+
+    def start(self, seed: int) -> View:
+        from ltdt_jax.evaluate import ContextBuffer
+
+        self.close_recording()
+        self.seed = int(seed)
+        self.obs, self.info = self.env.reset(seed=self.seed)
+        self.expert_length = self.info.get("expert_length")
+        self.buffer = ContextBuffer.for_spec(self.spec, 1, self.model_cfg.context_len, self.obs, self.encoder.dim)
+        self.task = self.encoder.encode([self.info["task"]])  # [1, D]
+        self.rtg = self.train_cfg.target_return / self.train_cfg.return_scale
+        self.steps: list[dict] = []
+        self.episode_return, self.success, self.ended, self.reward = 0.0, False, False, 0.0
+        self.last_action, self.last_top = None, []
+        if self.args.record_dir is not None:
+            self.recorder = EpisodeRecorder(self.args.record_dir, self.args.env, self.seed)
+        return self.observe()
+
+    @property
+    def done(self) -> bool:
+        return self.ended or len(self.steps) >= self.max_steps
+
+    def observe(self) -> View:
+        picture = _render(self.env, self.obs, self.info)
+        return View(t=len(self.steps), picture=picture, image=_image(self.env, self.obs), task=self.info["task"],
+                    last_action=None if self.last_action is None else _action_text(self.env, self.last_action),
+                    last_top=self.last_top, reward=self.reward, episode_return=self.episode_return,
+                    success=self.success, done=self.done)
+
+    def expert_hint(self) -> str:
+        return _expert_hint(self.env, self.info, self.pool)
+
+    def step(self, sentence: str) -> dict:
+        """Feed ``sentence`` at this step's language token, act, record; returns the step's record."""
+        from ltdt_jax.evaluate import env_action
+
+        if self.done:
+            raise RuntimeError("the episode is over; start a new one")
+        t, info, spec = len(self.steps), self.info, self.spec
+        text = sentence.strip()
+        lang = self.encoder.encode_parts([(text, "")], combine=self.combine)  # [1, D]; a merged sentence sits first
+        obs_text = self.encoder.encode([str(info.get("observation_text", ""))]) if spec.observation_text else None
+        self.buffer.push(np.asarray(self.obs)[None], np.float32(self.rtg), lang, t, obs_text)
+        context = self.buffer.context(self.task)
+        probs = _probabilities(self.policy.logits(context))
+        action_row = np.asarray(self.policy(context, [info])).reshape(-1)
+        self.buffer.record_actions(action_row[None])
+        action = env_action(spec, action_row)
+        top = _top(self.env, probs, self.args.top)
+        state = str(info.get("observation_text", "")) if spec.observation_text else np.asarray(self.obs).tolist()
+        expert = info.get("expert_action")
+        self.obs, reward, terminated, truncated, self.info = self.env.step(action)
+        self.reward = float(reward)
+        self.episode_return += self.reward
+        self.rtg -= self.reward / self.train_cfg.return_scale
+        self.success |= bool(self.info.get("success", False))
+        self.ended = bool(terminated or truncated)
+        self.last_action, self.last_top = action, top
+        record = {"t": t, "text": text, "lang": lang[0], "action": action_row.copy(), "probs": probs,
+                  "context": context}
+        self.steps.append(record)
+        if self.recorder is not None:
+            self.recorder.write({
+                "env": self.args.env, "checkpoint": str(Path(self.args.checkpoint).resolve()),
+                "agent": self.args.agent, "agent_name": self.agent_name, "seed": self.seed, "step": t,
+                "state": state, "sentence": text, "action": _as_list(action_row),
+                "action_text": _action_text(self.env, action), "expert_action": _as_list(expert),
+                "top": [[name, p] for name, p in top], "reward": self.reward,
+                "return": self.episode_return, "success": self.success, "done": self.done,
+                "time": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="milliseconds"),
+            })
+        return record
+
+    def result(self, quit_early: bool = False) -> dict:
+        return {"return": self.episode_return, "success": self.success, "steps": self.steps, "quit": quit_early,
+                "expert_length": self.expert_length, "seed": self.seed, "agent": self.args.agent,
+                "combine": self.combine, "task_set": self.task_set,
+                "recording": None if self.recorder is None else self.recorder.path}
+
+    def close_recording(self) -> None:
+        if self.recorder is not None:
+            self.recorder.close()
+            self.recorder = None
+
+    def close(self) -> None:
+        self.close_recording()
+        if hasattr(self.env, "close"):
+            self.env.close()
+
+
+def _as_list(action) -> list | None:
+    return None if action is None else np.asarray(action).reshape(-1).tolist()
+
+
+# ---------------------------------------------------------------------------------------------
+# The terminal
 
 
 def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) -> dict:
@@ -123,78 +328,56 @@ def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) ->
     from ltdt_jax.compile_cache import setup as setup_compile_cache  # before the first jit
 
     setup_compile_cache(not args.no_compile_cache)
+    if args.web:
+        from experiments.teach_web import serve
+
+        return serve(args)
     stdin = sys.stdin if stdin is None else stdin
     out = sys.stdout if stdout is None else stdout
-    spec, model_cfg, train_cfg, policy, encoder, combine, task_set, meta = load_teachable(args)
-    from envs.language import load_pool
-
-    pool = load_pool(spec.pool_path)
-    env_kwargs = dict(spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(args.env, {}))
-    env = spec.make_env(**env_kwargs)
-    max_steps = args.max_steps or spec.max_episode_steps
+    session = TeachingSession(args)
     say = lambda text="": print(text, file=out, flush=True)  # noqa: E731
 
     if stdin is sys.stdin and stdin.isatty():
         say("Loading the sentence encoder ...")
-        _load_encoder_quietly(encoder)  # now, so that the first sentence typed gets an answer at once
+        _load_encoder_quietly(session.encoder)  # now, so that the first sentence typed gets an answer at once
 
-    from ltdt_jax.evaluate import ContextBuffer, env_action
-
-    obs, info = env.reset(seed=args.seed)
-    expert_length = info.get("expert_length")
-    buffer = ContextBuffer.for_spec(spec, 1, model_cfg.context_len, obs, encoder.dim)
-    task = encoder.encode([info["task"]])  # [1, D]
-    rtg = train_cfg.target_return / train_cfg.return_scale
-    setting = meta.get("dataset", {}).get("language_setting", "?")
-    say(f"Teaching agent {args.agent} ({meta.get('agent', args.checkpoint.parent.name)}, trained with "
+    view = session.start(args.seed)
+    setting = session.meta.get("dataset", {}).get("language_setting", "?")
+    say(f"Teaching agent {args.agent} ({session.agent_name}, trained with "
         f"'{setting}' language) on {args.env}, episode seed {args.seed}.")
     say("Type one sentence of feedback per step; an empty line is silence. " + _commands_text())
-    if model_cfg.readout == "state":
+    if session.model_cfg.readout == "state":
         say("(This agent reads its action at the state token, as the official code does, so a sentence "
             "reaches it from its next action on.)")
 
-    steps, episode_return, success, last_action, reward, quit_early = [], 0.0, False, None, 0.0, False
-    for t in range(max_steps):
-        say(f"\n--- step {t} " + "-" * 40)
-        picture = _render(env, obs, info)
-        say(picture)
-        if info["task"] not in picture:  # HomeGrid's text map already states it
-            say(f"Task: {info['task']}")
-        if last_action is not None:
-            say(f"The agent did: {_action_text(env, last_action)} (reward {reward:g}, return so far {episode_return:g})")
-        text = _ask(stdin, out, "guidance> " if t == 0 else "feedback> ", env, info, pool)
+    quit_early = False
+    while not view.done:
+        say(f"\n--- step {view.t} " + "-" * 40)
+        say(view.picture)
+        if view.task not in view.picture:  # HomeGrid's text map already states it
+            say(f"Task: {view.task}")
+        if view.last_action is not None:
+            say(f"The agent did: {view.last_action} (reward {view.reward:g}, return so far {view.episode_return:g})")
+        text = _ask(stdin, out, "guidance> " if view.t == 0 else "feedback> ", session.expert_hint)
         if text is None:
             quit_early = True
             break
-        lang = encoder.encode_parts([(text, "")], combine=combine)  # [1, D]; a merged sentence sits first
-        obs_text = encoder.encode([str(info.get("observation_text", ""))]) if spec.observation_text else None
-        buffer.push(np.asarray(obs)[None], np.float32(rtg), lang, t, obs_text)
-        context = buffer.context(task)
-        head_logits = policy.logits(context)
-        action_row = np.asarray(policy(context, [info])).reshape(-1)
-        buffer.record_actions(action_row[None])
-        probs = _probabilities(head_logits)
-        last_action = env_action(spec, action_row)
-        say(f"The agent chooses: {_action_text(env, last_action)}" + _top_text(env, probs, args.top))
-        steps.append({"t": t, "text": text, "lang": lang[0], "action": action_row.copy(), "probs": probs,
-                      "context": context})
-        obs, reward, terminated, truncated, info = env.step(last_action)
-        episode_return += float(reward)
-        rtg -= float(reward) / train_cfg.return_scale
-        success |= bool(info.get("success", False))
-        if terminated or truncated:
-            say(f"\n--- after step {t} " + "-" * 34)
-            say(_render(env, obs, info))
-            say(f"The agent did: {_action_text(env, last_action)} (reward {reward:g})")
-            break
-    ended = "stopped by you" if quit_early else ("task done" if success else f"not done after {len(steps)} steps")
-    expert_text = f" (the expert needs {expert_length})" if expert_length else ""
-    say(f"\nEpisode over, {ended}: return {episode_return:g}, success {success}, {len(steps)} steps{expert_text}.")
-    if hasattr(env, "close"):
-        env.close()
-    return {"return": episode_return, "success": success, "steps": steps, "quit": quit_early,
-            "expert_length": expert_length,
-            "seed": args.seed, "agent": args.agent, "combine": combine, "task_set": task_set}
+        session.step(text)
+        view = session.observe()
+        say(f"The agent chooses: {view.last_action}" + _top_text(view.last_top))
+    if session.ended:
+        say(f"\n--- after step {view.t - 1} " + "-" * 34)
+        say(view.picture)
+        say(f"The agent did: {view.last_action} (reward {view.reward:g})")
+    n = len(session.steps)
+    ended = "stopped by you" if quit_early else ("task done" if session.success else f"not done after {n} steps")
+    expert_text = f" (the expert needs {session.expert_length})" if session.expert_length else ""
+    say(f"\nEpisode over, {ended}: return {session.episode_return:g}, success {session.success}, {n} steps{expert_text}.")
+    if session.recorder is not None and session.recorder.path.exists():
+        say(f"Recorded in {session.recorder.path}")
+    result = session.result(quit_early)
+    session.close()
+    return result
 
 
 def _load_encoder_quietly(encoder) -> None:
@@ -211,7 +394,7 @@ def _commands_text() -> str:
     return "Commands: " + "; ".join(f"{k} {v}" for k, v in COMMANDS.items()) + "."
 
 
-def _ask(stdin: TextIO, out: TextIO, prompt: str, env, info: Mapping, pool) -> str | None:
+def _ask(stdin: TextIO, out: TextIO, prompt: str, hint) -> str | None:
     """One line of feedback, after any commands; None to stop (":q" or the end of the input)."""
     interactive = stdin is sys.stdin and stdin.isatty()
     while True:
@@ -238,10 +421,14 @@ def _ask(stdin: TextIO, out: TextIO, prompt: str, env, info: Mapping, pool) -> s
             print(_commands_text(), file=out, flush=True)
             continue
         if text == ":expert":
-            print(_expert_hint(env, info, pool), file=out, flush=True)
+            print(hint(), file=out, flush=True)
             continue
         print(f"unknown command {text!r}. {_commands_text()} (to say something starting with ':', "
               "put a space before it)", file=out, flush=True)
+
+
+# ---------------------------------------------------------------------------------------------
+# Showing the world and the agent's choice
 
 
 def _expert_hint(env, info: Mapping, pool) -> str:
@@ -266,6 +453,20 @@ def _render(env, obs, info: Mapping) -> str:
     return np.array2string(np.asarray(obs), threshold=200)
 
 
+def _image(env, obs) -> np.ndarray | None:
+    """The agent's view as a picture, where the environment has one: HomeGrid's 3x3 tile view
+    from its sprite atlas (96x96, shown 3x larger)."""
+    if type(env).__module__ != "envs.homegrid.env":  # checked first: importing the renderer loads homegrid
+        return None
+    from envs.homegrid.render import render_view
+    from envs.homegrid.tiles import VIEW_SHAPE
+
+    if np.shape(obs) != VIEW_SHAPE:
+        return None
+
+    return np.repeat(np.repeat(render_view(np.asarray(obs, np.int64)), 3, axis=0), 3, axis=1)
+
+
 def _action_text(env, action) -> str:
     if hasattr(env, "action_text"):
         return env.action_text(action)
@@ -280,12 +481,17 @@ def _probabilities(head_logits: Any) -> list[np.ndarray]:
     return [np.asarray(jax.nn.softmax(np.asarray(h).reshape(-1, np.asarray(h).shape[-1])[0])) for h in heads]
 
 
-def _top_text(env, probs: list[np.ndarray], top: int) -> str:
-    if top <= 0 or len(probs) != 1:  # several heads: their joint is scored over admissible rows
-        return ""
+def _top(env, probs: list[np.ndarray], top: int) -> list[tuple[str, float]]:
+    """The ``top`` most likely actions in words with their probabilities; none for several heads
+    (their joint is scored over admissible rows, not a product of heads)."""
+    if top <= 0 or len(probs) != 1:
+        return []
     p = probs[0]
-    best = np.argsort(-p)[:top]
-    return "   [" + ", ".join(f"{_action_text(env, int(a))} {p[a]:.2f}" for a in best) + "]"
+    return [(_action_text(env, int(a)), float(p[a])) for a in np.argsort(-p)[:top]]
+
+
+def _top_text(top: list[tuple[str, float]]) -> str:
+    return "   [" + ", ".join(f"{name} {p:.2f}" for name, p in top) + "]" if top else ""
 
 
 def main(argv=None):
