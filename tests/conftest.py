@@ -9,6 +9,8 @@ os.environ.setdefault("LTDT_CACHE_DIR", tempfile.mkdtemp(prefix="ltdt-test-cache
 # XLA compilations are shared between the tests' processes (the SIGKILL test starts several).
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "ltdt-test-xla-cache"))
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -49,3 +51,25 @@ def encoder():
     from ltdt_jax.embedding import SentenceEncoder
 
     return SentenceEncoder()
+
+
+@pytest.fixture(scope="session")
+def toy_agent(tmp_path_factory, encoder) -> Path:
+    """A tiny pool-H+F agent (two seeds) on the toy environment, in a run's agent-directory layout
+    (trained once per test run: the teaching tests share it)."""
+    from envs.registry import get_spec
+    from ltdt_jax.config import make_configs
+    from ltdt_jax.generate import build_dataset, collect
+    from ltdt_jax.train import train
+
+    spec = get_spec("toy")
+    trajectories = collect("toy", "rq1", range(150), progress=False)
+    dataset = build_dataset(trajectories, "toy", "pool_hf", encoder, extra_meta={"task_set": "rq1"})
+    model_cfg, train_cfg = make_configs(
+        "tiny", state_shape=spec.state_shape, action_heads=spec.action_heads, lang_dim=encoder.dim,
+        max_timestep=spec.max_episode_steps + 1, model_overrides=dict(embed_dim=32, dropout=0.0),
+        train_overrides=dict(num_steps=100, steps_per_call=100, return_scale=spec.return_scale,
+                             target_return=spec.target_return))
+    agent = tmp_path_factory.mktemp("teach") / "agents" / "toy-pool_hf"
+    train(model_cfg, train_cfg, dataset, agent, seeds=(0, 1), extra_meta={"agent": "toy-pool_hf"}, progress=False)
+    return agent

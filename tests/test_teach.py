@@ -10,27 +10,6 @@ from experiments import teach
 from experiments.common import UsageError
 
 
-@pytest.fixture(scope="module")
-def toy_agent(tmp_path_factory, encoder) -> Path:
-    """A tiny pool-H+F agent (two seeds) on the toy environment, in a run's agent-directory layout."""
-    from envs.registry import get_spec
-    from ltdt_jax.config import make_configs
-    from ltdt_jax.generate import build_dataset, collect
-    from ltdt_jax.train import train
-
-    spec = get_spec("toy")
-    trajectories = collect("toy", "rq1", range(150), progress=False)
-    dataset = build_dataset(trajectories, "toy", "pool_hf", encoder, extra_meta={"task_set": "rq1"})
-    model_cfg, train_cfg = make_configs(
-        "tiny", state_shape=spec.state_shape, action_heads=spec.action_heads, lang_dim=encoder.dim,
-        max_timestep=spec.max_episode_steps + 1, model_overrides=dict(embed_dim=32, dropout=0.0),
-        train_overrides=dict(num_steps=100, steps_per_call=100, return_scale=spec.return_scale,
-                             target_return=spec.target_return))
-    agent = tmp_path_factory.mktemp("teach") / "agents" / "toy-pool_hf"
-    train(model_cfg, train_cfg, dataset, agent, seeds=(0, 1), extra_meta={"agent": "toy-pool_hf"}, progress=False)
-    return agent
-
-
 def session(agent: Path, lines: str, *extra: str):
     out = io.StringIO()
     record = teach.run(["--env", "toy", "--checkpoint", str(agent), "--seed", "7", *extra],
@@ -145,3 +124,95 @@ def test_main_turns_a_usage_error_into_exit_code_2(tmp_path, capsys):
     with pytest.raises(SystemExit) as exit_:
         teach.main(["--env", "toy", "--checkpoint", str(tmp_path / "absent")])
     assert exit_.value.code == 2 and "is not a directory" in capsys.readouterr().err
+
+
+def args_for(agent: Path, *extra: str):
+    return teach.parse(["--env", "toy", "--checkpoint", str(agent), *extra])
+
+
+def test_the_session_records_each_step_on_disk_before_step_returns(toy_agent, tmp_path, monkeypatch):
+    import json
+    import os
+
+    synced = []
+    real_fsync = os.fsync
+    monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
+    session = teach.TeachingSession(args_for(toy_agent, "--record-dir", str(tmp_path / "rec")))
+    view = session.start(7)
+    assert view.t == 0 and view.last_action is None and not list((tmp_path / "rec").glob("*"))  # nothing yet
+    sentences = ["Go down.", "", "Wrong way, go right."]
+    for t, sentence in enumerate(sentences):
+        expert = session.info["expert_action"]
+        session.step(sentence)
+        files = list((tmp_path / "rec").glob("*.jsonl"))
+        assert len(files) == 1 and files[0].name.startswith("toy-seed7-")
+        lines = [json.loads(x) for x in files[0].read_text().splitlines()]  # read back by another handle
+        assert len(lines) == t + 1
+        line = lines[-1]
+        assert (line["step"], line["sentence"], line["seed"], line["env"]) == (t, sentence, 7, "toy")
+        assert line["expert_action"] == [int(expert)] and line["action"] == session.steps[-1]["action"].tolist()
+        assert line["checkpoint"] == str(toy_agent.joinpath("checkpoints").resolve()) and line["agent"] == 0
+        assert line["state"] == np.asarray(session.steps[-1]["context"]["states"][0, 0, -1]).tolist()
+        assert [name for name, _ in line["top"]][0] == line["action_text"] and len(line["top"]) == 3
+        probs = [p for _, p in line["top"]]
+        assert probs == sorted(probs, reverse=True) and 0 < sum(probs) <= 1 + 1e-6
+        assert line["return"] == sum(x["reward"] for x in lines) and "time" in line
+        if session.done:
+            break
+    assert len(synced) >= len(lines)  # every line was fsynced
+    # a new episode is a new file
+    session.start(8)
+    session.step("")
+    assert sorted(p.name.split("-")[1] for p in (tmp_path / "rec").glob("*.jsonl")) == ["seed7", "seed8"]
+    session.close()
+
+
+def test_the_terminal_and_a_direct_session_step_the_same(toy_agent):
+    """The terminal loop is the session: the same sentences give the same actions and probabilities."""
+    sentences = ["Head down.", "", "Go right."]
+    record, _ = session(toy_agent, "".join(s + "\n" for s in sentences) + ":q\n")
+    direct = teach.TeachingSession(args_for(toy_agent, "--seed", "7"))
+    direct.start(7)
+    for mine, sentence in zip(record["steps"], sentences):
+        if direct.done:
+            break
+        theirs = direct.step(sentence)
+        np.testing.assert_array_equal(mine["action"], theirs["action"])
+        np.testing.assert_allclose(mine["probs"][0], theirs["probs"][0], rtol=0, atol=0)
+    assert direct.done or len(direct.steps) == len(record["steps"])
+
+
+def test_a_finished_episode_takes_no_more_steps(toy_agent):
+    session_ = teach.TeachingSession(args_for(toy_agent, "--max-steps", "2"))
+    session_.start(7)
+    session_.step("")
+    session_.step("")
+    assert session_.observe().done
+    with pytest.raises(RuntimeError, match="the episode is over"):
+        session_.step("")
+
+
+def test_a_terminal_recording_reads_back_in_the_human_report(toy_agent, tmp_path):
+    from experiments import human_report
+
+    record, text = session(toy_agent, "Go down.\n\n:q\n", "--record-dir", str(tmp_path))
+    assert f"Recorded in {record['recording']}" in text
+    report = human_report.run([str(tmp_path)])
+    assert "| toy-pool_hf | 0 |" in report and "silent steps: 1 of 2 (50%)" in report
+    assert '"Go down." (1)' in report
+
+
+def test_web_flags_need_no_env_and_warn_only_beyond_loopback():
+    from experiments.teach_web import host_warning, is_loopback
+
+    args = teach.parse(["--web"])
+    assert args.env is None and args.host == "127.0.0.1" and args.record_dir == teach.DEFAULT_WEB_RECORD_DIR
+    assert is_loopback("127.0.0.1") and is_loopback("localhost") and is_loopback("::1")
+    assert not is_loopback("0.0.0.0") and not is_loopback("192.168.1.5") and not is_loopback("example.org")
+    assert host_warning(args) is None
+    wide = teach.parse(["--web", "--host", "0.0.0.0", "--port", "8000"])
+    assert "--host 0.0.0.0 serves the page beyond this machine" in host_warning(wide) and "8000" in host_warning(wide)
+    with pytest.raises(UsageError, match="--env is required"):
+        teach.parse(["--checkpoint", "x"])
+    with pytest.raises(UsageError, match="--port must be between"):
+        teach.parse(["--web", "--port", "0"])

@@ -1,0 +1,153 @@
+"""Screenshot the teaching page with headless chromium (pip install -e '.[ui,ui-test]';
+apt-get install chromium chromium-driver).
+
+    python -m experiments.screenshot_teach --env toy --checkpoint DIR --out docs/teach-toy.png
+
+Serves the page on 127.0.0.1 (a free port), loads the agent, feeds ``--sentences`` one step
+each, and saves a PNG of the page. ``headless_chromium`` is the browser the page's test drives.
+"""
+from __future__ import annotations
+
+import argparse
+import contextlib
+import shutil
+import socket
+import tempfile
+import time
+from pathlib import Path
+
+from experiments.common import UsageError, main_guard
+
+CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
+                  "--disable-background-networking", "--disable-component-update", "--disable-sync")
+
+
+def browser_missing() -> str | None:
+    """Why the page cannot be driven here (None when selenium, chromium and chromedriver exist)."""
+    try:
+        import selenium  # noqa: F401
+    except ImportError:
+        return "selenium is not installed (pip install -e '.[ui-test]')"
+    if not (shutil.which("chromium") or shutil.which("chromium-browser")):
+        return "no chromium on PATH (apt-get install chromium chromium-driver)"
+    if not shutil.which("chromedriver"):
+        return "no chromedriver on PATH (apt-get install chromium-driver)"
+    return None
+
+
+@contextlib.contextmanager
+def headless_chromium(width: int = 1200, height: int = 900):
+    """A selenium driver of a fresh headless chromium profile; quit on exit."""
+    from selenium import webdriver
+    from selenium.webdriver.chrome.service import Service
+
+    options = webdriver.ChromeOptions()
+    options.binary_location = shutil.which("chromium") or shutil.which("chromium-browser")
+    with tempfile.TemporaryDirectory(prefix="ltdt-chromium-") as profile:
+        for flag in (*CHROMIUM_FLAGS, f"--user-data-dir={profile}", f"--window-size={width},{height}"):
+            options.add_argument(flag)
+        driver = webdriver.Chrome(options=options, service=Service(shutil.which("chromedriver")))
+        try:
+            yield driver
+        finally:
+            driver.quit()
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@contextlib.contextmanager
+def served_page(args):
+    """The page of ``args`` (parsed by ``experiments.teach.parse``) served in this process: its URL."""
+    from experiments.teach_web import build_page
+
+    page = build_page(args)
+    page.launch(server_name="127.0.0.1", server_port=args.port, prevent_thread_lock=True, quiet=True)
+    try:
+        yield f"http://127.0.0.1:{args.port}/"
+    finally:
+        page.close()
+
+
+def wait_for_text(driver, css: str, text: str, timeout: float = 60.0) -> str:
+    """The text of the element at ``css`` once it contains ``text``; a TimeoutError says what it held."""
+    from selenium.common.exceptions import WebDriverException
+    from selenium.webdriver.common.by import By
+
+    deadline, seen = time.monotonic() + timeout, ""
+    while time.monotonic() < deadline:
+        try:
+            seen = driver.find_element(By.CSS_SELECTOR, css).text
+        except WebDriverException:
+            seen = ""
+        if text in seen:
+            return seen
+        time.sleep(0.2)
+    raise TimeoutError(f"{css} did not show {text!r} within {timeout:g} s; it shows {seen!r}")
+
+
+def fill(driver, elem_id: str, text: str) -> None:
+    """Type ``text`` into the gradio textbox ``elem_id`` (replacing what it holds)."""
+    from selenium.webdriver.common.by import By
+
+    box = driver.find_element(By.CSS_SELECTOR, f"#{elem_id} textarea, #{elem_id} input")
+    box.clear()
+    box.send_keys(text)
+
+
+def click(driver, elem_id: str) -> None:
+    from selenium.webdriver.common.by import By
+
+    driver.find_element(By.ID, elem_id).click()
+
+
+def start_and_step(driver, url: str, checkpoint: str, sentences) -> None:
+    """Load the page, start an episode of ``checkpoint`` and feed ``sentences`` one step each."""
+    driver.get(url)
+    wait_for_text(driver, "#status", "Choose an agent")
+    fill(driver, "checkpoint", checkpoint)
+    click(driver, "start")
+    wait_for_text(driver, "#status", "Teaching agent")
+    for t, sentence in enumerate(sentences, start=1):
+        fill(driver, "sentence", sentence)
+        click(driver, "step")
+        wait_for_text(driver, "#choice", f"Step {t}")
+
+
+def run(argv=None) -> Path:
+    from experiments import teach
+
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--env", required=True)
+    p.add_argument("--checkpoint", type=Path, required=True)
+    p.add_argument("--seed", type=int, default=teach.EVAL_SEED_OFFSET)
+    p.add_argument("--sentences", nargs="*", default=["Head for the goal.", "Good, keep going."],
+                   help="one sentence per step before the screenshot")
+    p.add_argument("--out", type=Path, required=True, help="the PNG to write")
+    ours = p.parse_args(argv)
+    missing = browser_missing()
+    if missing:
+        raise UsageError(f"cannot take a screenshot: {missing}")
+    with tempfile.TemporaryDirectory(prefix="ltdt-screenshot-rec-") as record_dir:
+        args = teach.parse(["--web", "--env", ours.env, "--checkpoint", str(ours.checkpoint), "--seed",
+                            str(ours.seed), "--record-dir", record_dir, "--port", str(free_port())])
+        with served_page(args) as url, headless_chromium() as driver:
+            start_and_step(driver, url, str(ours.checkpoint), ours.sentences)
+            time.sleep(0.5)  # let the picture finish drawing
+            ours.out.parent.mkdir(parents=True, exist_ok=True)
+            height = driver.execute_script("return document.body.scrollHeight")
+            driver.set_window_size(1200, min(max(height, 600), 1600))
+            driver.save_screenshot(str(ours.out))
+    print(f"wrote {ours.out} ({ours.out.stat().st_size // 1024} KiB)")
+    return ours.out
+
+
+def main(argv=None):
+    return main_guard(run, argv)
+
+
+if __name__ == "__main__":
+    main()
