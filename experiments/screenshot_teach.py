@@ -36,7 +36,7 @@ def browser_missing() -> str | None:
 
 
 @contextlib.contextmanager
-def headless_chromium(width: int = 1200, height: int = 900):
+def headless_chromium(width: int = 1200, height: int = 1200):
     """A selenium driver of a fresh headless chromium profile; quit on exit."""
     from selenium import webdriver
     from selenium.webdriver.chrome.service import Service
@@ -72,7 +72,7 @@ def served_page(args):
         page.close()
 
 
-def wait_for_text(driver, css: str, text: str, timeout: float = 60.0) -> str:
+def wait_for_text(driver, css: str, text: str, timeout: float = 300.0) -> str:
     """The text of the element at ``css`` once it contains ``text``; a TimeoutError says what it held."""
     from selenium.common.exceptions import WebDriverException
     from selenium.webdriver.common.by import By
@@ -138,8 +138,6 @@ def run(argv=None) -> Path:
             start_and_step(driver, url, str(ours.checkpoint), ours.sentences)
             time.sleep(0.5)  # let the picture finish drawing
             ours.out.parent.mkdir(parents=True, exist_ok=True)
-            height = driver.execute_script("return document.body.scrollHeight")
-            driver.set_window_size(1200, min(max(height, 600), 1600))
             driver.save_screenshot(str(ours.out))
     print(f"wrote {ours.out} ({ours.out.stat().st_size // 1024} KiB)")
     return ours.out

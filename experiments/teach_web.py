@@ -117,15 +117,15 @@ def _show(view: View):
     """The page's picture, world text and agent panel for ``view``; the sentence box emptied."""
     import gradio as gr
 
-    lines = [f"**Step {view.t}** — task: {view.task}"]
+    parts = [f"**Step {view.t}** — task: {view.task}"]  # Markdown paragraphs
     if view.last_action is not None:
-        lines.append(f"The agent did: **{view.last_action}** (reward {view.reward:g}, "
+        parts.append(f"The agent did: **{view.last_action}** (reward {view.reward:g}, "
                      f"return so far {view.episode_return:g})")
     if view.last_top:
-        lines += ["", "| most likely actions | probability |", "|---|---|"]
-        lines += [f"| {name} | {p:.2f} |" for name, p in view.last_top]
+        parts.append("\n".join(["| most likely actions | probability |", "|---|---|",
+                                 *(f"| {name} | {p:.2f} |" for name, p in view.last_top)]))
     picture = gr.update(value=view.image, visible=view.image is not None)
-    return picture, f"```text\n{view.picture}\n```", "\n".join(lines), ""
+    return picture, f"```text\n{view.picture}\n```", "\n\n".join(parts), ""
 
 
 def _quote(sentence: str | None) -> str:
