@@ -1,4 +1,4 @@
-"""Screenshot the teaching page with headless chromium (pip install -e '.[ui,ui-test]';
+"""Screenshot the teaching page with headless chromium (pip install -e '.[test,ui]';
 apt-get install chromium chromium-driver).
 
     python -m experiments.screenshot_teach --env toy --checkpoint DIR --out docs/teach-toy.png
@@ -27,7 +27,7 @@ def browser_missing() -> str | None:
     try:
         import selenium  # noqa: F401
     except ImportError:
-        return "selenium is not installed (pip install -e '.[ui-test]')"
+        return "selenium is not installed (pip install -e '.[test]')"
     if not (shutil.which("chromium") or shutil.which("chromium-browser")):
         return "no chromium on PATH (apt-get install chromium chromium-driver)"
     if not shutil.which("chromedriver"):

@@ -99,7 +99,7 @@ def build_page(base: argparse.Namespace):
             hint_button = gr.Button("Expert hint", elem_id="hint")
         hint_md = gr.Markdown(elem_id="hint-text")
 
-        outputs = [session, status, image, world, agent_md, sentence]
+        outputs = [session, status, image, world, agent_md, sentence, hint_md]
         start.click(load, [env, checkpoint, agent, seed, session], outputs)
         step_button.click(step, [sentence, session], outputs)
         sentence.submit(step, [sentence, session], outputs)
@@ -110,11 +110,12 @@ def build_page(base: argparse.Namespace):
 def _blank():
     import gradio as gr
 
-    return gr.update(value=None, visible=False), "", "", ""
+    return gr.update(value=None, visible=False), "", "", "", ""
 
 
 def _show(view: View):
-    """The page's picture, world text and agent panel for ``view``; the sentence box emptied."""
+    """The page's picture, world text and agent panel for ``view``; the sentence box and the last
+    expert hint emptied."""
     import gradio as gr
 
     parts = [f"**Step {view.t}** — task: {view.task}"]  # Markdown paragraphs
@@ -125,7 +126,7 @@ def _show(view: View):
         parts.append("\n".join(["| most likely actions | probability |", "|---|---|",
                                  *(f"| {name} | {p:.2f} |" for name, p in view.last_top)]))
     picture = gr.update(value=view.image, visible=view.image is not None)
-    return picture, f"```text\n{view.picture}\n```", "\n\n".join(parts), ""
+    return picture, f"```text\n{view.picture}\n```", "\n\n".join(parts), "", ""
 
 
 def _quote(sentence: str | None) -> str:

@@ -24,6 +24,9 @@ def test_a_person_teaches_the_toy_agent_in_the_browser(toy_agent, tmp_path):
         assert "Step 0" in wait_for_text(driver, "#choice", "Find the hidden goal square.")
         assert not list(record_dir.glob("*.jsonl"))  # the file appears with the first step
 
+        click(driver, "hint")
+        wait_for_text(driver, "#hint-text", "The expert's next action:")
+
         sentences = ["Move down toward the goal.", ""]
         for t, sentence in enumerate(sentences):
             fill(driver, "sentence", sentence)
@@ -31,6 +34,7 @@ def test_a_person_teaches_the_toy_agent_in_the_browser(toy_agent, tmp_path):
             click(driver, "step")
             choice = wait_for_text(driver, "#choice", f"Step {t + 1}")
             assert "The agent did:" in choice and "probability" in choice
+            assert driver.find_element(By.ID, "hint-text").text == ""  # a step clears the old hint
             (path,) = record_dir.glob("toy-seed7-*.jsonl")
             lines = [json.loads(x) for x in path.read_text().splitlines()]
             assert len(lines) == t + 1  # one valid JSON line per step, written before the page answered
