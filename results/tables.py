@@ -42,13 +42,32 @@ def rq1_table() -> list[str]:
            + " | wall, peak RSS |", "|---" * (len(ORDER["rq1"]) + 4) + "|"]
     for folder in sorted(HERE.glob("rq1-*/results.json")):
         results, info = load(folder.parent.name)
-        rows = {r["setting"]: r for r in results["rows"]}
+        # under --voice-pool each setting has a row per wording: this table is the own test split's
+        rows = {r["setting"]: r for r in results["rows"] if r.get("wording", "own split") == "own split"}
         runs = f"{rows['none']['runs']} x {rows['none']['episodes_per_run']}"
         best = max(rows.values(), key=lambda r: r["success_mean"])["setting"]
         cells = [f"**{cell(rows[s])}**" if s == best else cell(rows[s]) for s in ORDER["rq1"] if s in rows]
         extra = "" if results.get("pad_language", "masked") == "masked" else f", pad {results['pad_language']}"
         out.append(f"| {results['env']}{extra} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
                    + f" | {minutes(info['wall'])}, {info['rss']} |")
+    return out
+
+
+def voice_table() -> list[str]:
+    """Per rq1 folder run with --voice-pool: pool H+F and no language under the pool's own test
+    split and under the new voice, and pool H+F's robustness fraction."""
+    out = ["| environment | train silence | no language, own / new voice | pool H+F, own / new voice "
+           "| gain over none, own / new voice | robustness fraction |", "|---" * 6 + "|"]
+    for folder in sorted(HERE.glob("rq1-*/results.json")):
+        results, _ = load(folder.parent.name)
+        rob = results.get("robustness")
+        if not rob or "pool_hf" not in rob:
+            continue
+        none, pool = rob["none"], rob["pool_hf"]
+        pair = lambda a, b: f"{a['mean']:.2f} ± {a['ci95']:.2f} / {b['mean']:.2f} ± {b['ci95']:.2f}"
+        fraction = "undefined (no gain on the own split)" if pool["fraction"] is None else f"{pool['fraction']:.2f}"
+        out.append(f"| {results['env']} | {results.get('train_silence', 0)} | {pair(none['success_own'], none['success_voice'])} | "
+                   f"{pair(pool['success_own'], pool['success_voice'])} | {pair(pool['gain_own'], pool['gain_voice'])} | {fraction} |")
     return out
 
 
@@ -68,9 +87,11 @@ def line_table(command: str, x_key: str) -> list[str]:
 
 
 def main(argv=None) -> None:
-    which = (argv or sys.argv[1:]) or ["rq1", "frequency", "corrupted"]
+    which = (argv or sys.argv[1:]) or ["rq1", "voice", "frequency", "corrupted"]
     if "rq1" in which:
         print("\n".join(rq1_table()), end="\n\n")
+    if "voice" in which:
+        print("\n".join(voice_table()), end="\n\n")
     if "frequency" in which:
         print("\n".join(line_table("frequency", "p")), end="\n\n")
     if "corrupted" in which:
