@@ -268,6 +268,13 @@ class MessengerBatch:
                          f"{cell[0]}, column {cell[1]}")
         return "\n".join(lines)
 
+    def render_rgb(self, b: int = 0) -> np.ndarray:
+        """A picture of game ``b``: the grid in coloured cells and a legend ([H, W, 3] uint8;
+        see ``envs.messenger.render``)."""
+        from envs.messenger.render import render_scene  # Pillow is loaded only for pictures
+
+        return render_scene(engine.scene(self.config, self.state, b))
+
 
 def action_text(action: int) -> str:
     """An action in words."""
@@ -283,12 +290,13 @@ class MessengerEnv(gym.Env):
     moves, observation shuffles). ``step`` after the end returns a zero reward and changes nothing.
     """
 
-    metadata = {"render_modes": ["ansi"], "render_fps": 4}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 4}
 
     def __init__(self, config: MessengerConfig | None = None, *, render_mode: str | None = None,
                  expert_length: bool = True, summary: bool = True, **config_kwargs):
-        if render_mode not in (None, "ansi"):
-            raise ValueError(f"render_mode={render_mode!r}: Messenger renders only 'ansi' (text)")
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode={render_mode!r}: use None, 'ansi' (text) or 'rgb_array' "
+                             "(a picture)")
         self.render_mode = render_mode
         self._games = MessengerBatch(1, config, feedback=True, summary=summary,
                                      expert_length=expert_length, **config_kwargs)
@@ -312,10 +320,18 @@ class MessengerEnv(gym.Env):
         return obs[0], float(reward[0]), bool(terminated[0]), bool(truncated[0]), infos[0]
 
     def render(self):
+        """``render_mode="rgb_array"``: the picture (``render_rgb``); otherwise the text."""
+        if self.render_mode == "rgb_array":
+            return self.render_rgb()
         return self.render_text()
 
     def render_text(self) -> str:
         return self._games.render_text(0)
+
+    def render_rgb(self) -> np.ndarray:
+        """The game as a picture: the 10x10 grid in coloured cells with a legend in words
+        ([H, W, 3] uint8, deterministic; see ``envs.messenger.render``)."""
+        return self._games.render_rgb(0)
 
     def action_text(self, action: int) -> str:
         return action_text(action)
