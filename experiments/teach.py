@@ -162,7 +162,7 @@ class View:
 
     t: int
     picture: str                 # the environment as text (render_text, ALFWorld's text, or the state)
-    image: np.ndarray | None     # [H, W, 3] uint8 where the environment has a picture (HomeGrid's view)
+    image: np.ndarray | None     # [H, W, 3] uint8 where the environment has a picture (HomeGrid, Messenger)
     task: str
     last_action: str | None      # what the agent did at step t - 1, in words
     last_top: list               # its most likely actions then: [(action in words, probability)]
@@ -454,9 +454,12 @@ def _render(env, obs, info: Mapping) -> str:
 
 
 def _image(env, obs) -> np.ndarray | None:
-    """The agent's view as a picture, where the environment has one: HomeGrid's 3x3 tile view
-    from its sprite atlas (96x96, shown 3x larger)."""
-    if type(env).__module__ != "envs.homegrid.env":  # checked first: importing the renderer loads homegrid
+    """The environment as a picture, where it has one: HomeGrid's 3x3 tile view from its sprite
+    atlas (96x96, shown 3x larger), Messenger's grid with its legend (``render_rgb``)."""
+    module = type(env).__module__
+    if module == "envs.messenger.env":
+        return env.render_rgb()
+    if module != "envs.homegrid.env":  # checked first: importing the renderer loads homegrid
         return None
     from envs.homegrid.render import render_view
     from envs.homegrid.tiles import VIEW_SHAPE

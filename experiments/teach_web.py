@@ -90,7 +90,7 @@ def build_page(base: argparse.Namespace):
             start = gr.Button("Start", elem_id="start")
         status = gr.Markdown("Choose an agent and press Start.", elem_id="status")
         with gr.Row():
-            image = gr.Image(label="The agent's view", visible=False, elem_id="picture", interactive=False)
+            image = gr.Image(label="What the agent sees", visible=False, elem_id="picture", interactive=False)
             world = gr.Markdown(elem_id="world")
         agent_md = gr.Markdown(elem_id="choice")
         sentence = gr.Textbox(label="Your sentence for this step", elem_id="sentence", lines=1)

@@ -216,3 +216,24 @@ def test_web_flags_need_no_env_and_warn_only_beyond_loopback():
         teach.parse(["--checkpoint", "x"])
     with pytest.raises(UsageError, match="--port must be between"):
         teach.parse(["--web", "--port", "0"])
+
+
+def test_a_messenger_session_shows_its_grid_as_a_picture():
+    """The page shows ``View.image``: for Messenger, the env's picture of its grid (a session
+    without a trained agent: observe() needs only the episode's state)."""
+    from envs.messenger import SPEC
+    from envs.messenger.render import HEIGHT, WIDTH
+    from experiments.common import EVAL_ENV_KWARGS
+
+    env = SPEC.make_env(**dict(SPEC.tasks["rq1"].env_kwargs, **EVAL_ENV_KWARGS.get("messenger", {})))
+    obs, info = env.reset(seed=teach.EVAL_SEED_OFFSET)
+    assert np.array_equal(teach._image(env, obs), env.render_rgb())
+    live = teach.TeachingSession.__new__(teach.TeachingSession)  # skip loading an agent
+    live.env, live.obs, live.info, live.steps, live.max_steps = env, obs, info, [], 50
+    live.last_action, live.last_top, live.reward, live.episode_return = None, [], 0.0, 0.0
+    live.success, live.ended = False, False
+    view = live.observe()
+    assert view.image is not None and view.image.shape == (HEIGHT, WIDTH, 3) and view.image.dtype == np.uint8
+    assert view.picture == env.render_text()
+    live.obs, _, _, _, live.info = env.step(4)
+    assert np.array_equal(live.observe().image, env.render_rgb())
