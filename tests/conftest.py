@@ -6,6 +6,11 @@ import tempfile
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 os.environ.setdefault("LTDT_CACHE_DIR", tempfile.mkdtemp(prefix="ltdt-test-cache-"))
+if os.environ.get("PYTEST_XDIST_WORKER") and os.path.basename(os.environ["LTDT_CACHE_DIR"]).startswith("ltdt-test-cache-"):
+    # Each pytest-xdist worker gets its own sentence cache: two processes that embed the same
+    # sentence in different batches get embeddings that differ in the last bits, and the tests
+    # compare a sentence's embedding with the cached one exactly.
+    os.environ["LTDT_CACHE_DIR"] = tempfile.mkdtemp(prefix=f"ltdt-test-cache-{os.environ['PYTEST_XDIST_WORKER']}-")
 # XLA compilations are shared between the tests' processes (the SIGKILL test starts several).
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "ltdt-test-xla-cache"))
 

@@ -8,7 +8,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[1]
 
 # Tiny train chunks in a fresh process, the cache set up as an experiment command does
-# (``--no-compile-cache`` for "off"); "off-then-on" first trains with it off, reports whether the
+# (``--no-compile-cache`` for "off"); "off-then-on" first compiles with it off, reports whether the
 # folder is still empty, then turns it on (the reset an in-process second command takes).
 SCRIPT = textwrap.dedent("""
     import os, sys
@@ -24,14 +24,14 @@ SCRIPT = textwrap.dedent("""
     from ltdt_jax.config import ModelConfig, TrainConfig
     model = ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1,
                         n_heads=1, context_len=3, max_timestep=16)
-    cfg = TrainConfig(batch_size=4, num_steps=2, steps_per_call=2, warmup_steps=1)
     if sys.argv[1] == "off-then-on":
         assert setup(enabled=False) is None
-        T.train(model, cfg, random_dataset(), sys.argv[2] + "-off", seeds=(0,), progress=False)
+        # any compilation would be cached when it is on; a small one is enough to see it is not
+        jax.jit(lambda x: (x @ x.T).sum())(jax.numpy.ones((8, 8))).block_until_ready()
         folder = Path(os.environ["LTDT_CACHE_DIR"]) / "xla"
         print("empty_when_off", not folder.exists() or not any(folder.iterdir()))
     print("folder", setup(enabled=True))
-    cfg = TrainConfig(batch_size=4, num_steps=3, steps_per_call=3, warmup_steps=1)  # not compiled above
+    cfg = TrainConfig(batch_size=4, num_steps=3, steps_per_call=3, warmup_steps=1)
     T.train(model, cfg, random_dataset(), sys.argv[2], seeds=(0,), progress=False)
     print("hits", len(hits))
 """)
