@@ -124,12 +124,38 @@ class StateEncoder(nn.Module):
         # CNN over [B*K, H, W, C] images.
         x = x.reshape(B * K, *x.shape[2:]).astype(dtype)
         for i, channels in enumerate(cfg.cnn_channels):
-            x = nn.Conv(channels, (3, 3), strides=(2, 2), dtype=dtype, name=f"conv_{i}")(x)
-            x = nn.relu(x)
+            x = nn.relu(StridedConv(channels, dtype=dtype, name=f"conv_{i}")(x))
         x = x.reshape(B * K, -1)
         x = nn.relu(nn.Dense(cfg.cnn_hidden, dtype=dtype, name="cnn_dense")(x))
         x = nn.Dense(cfg.embed_dim, dtype=dtype, name="out")(x)
         return x.reshape(B, K, cfg.embed_dim)
+
+
+class StridedConv(nn.Module):
+    """``nn.Conv(features, (3, 3), strides=(2, 2))`` with "SAME" padding, the same parameters
+    (``kernel`` [3, 3, C, features], ``bias``) and the same result up to rounding, computed as one
+    matrix product over the nine strided slices of the padded input (im2col).
+
+    Why not ``nn.Conv``: XLA:CPU runs a stride-2 convolution's gradients (a convolution with a
+    dilated input, and one with a dilated kernel) as a naive emitted loop instead of its Eigen
+    convolution; one step of the paper-size HomeGrid CNN took minutes on one core that way
+    (benchmarks/README.md). The slices' gradients are pads and the product's are matrix products.
+    """
+
+    features: int
+    dtype: Any = jnp.float32
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        N, H, W, C = x.shape
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (3, 3, C, self.features), jnp.float32)
+        bias = self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32)
+        (lo_h, hi_h), (lo_w, hi_w) = jax.lax.padtype_to_pads((H, W), (3, 3), (2, 2), "SAME")
+        x = jnp.pad(x, ((0, 0), (lo_h, hi_h), (lo_w, hi_w), (0, 0)))
+        Ho, Wo = -(-H // 2), -(-W // 2)
+        patches = jnp.concatenate([x[:, i:i + 2 * Ho - 1:2, j:j + 2 * Wo - 1:2] for i in range(3) for j in range(3)], -1)
+        y = patches.astype(self.dtype) @ kernel.reshape(9 * C, self.features).astype(self.dtype)
+        return y + bias.astype(self.dtype)
 
 
 def render_tiles(tile_ids: Array, atlas: Array) -> Array:

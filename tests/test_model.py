@@ -216,3 +216,23 @@ def test_silence_padding_needs_the_silence_embedding():
     stats = {k: v for k, v in stats.items() if k != "empty_lang"}
     with pytest.raises(ValueError, match="empty_lang"):
         logits(cfg, params, batch, stats)
+
+
+@pytest.mark.parametrize("shape", [(2, 96, 96, 3), (3, 7, 5, 2), (2, 6, 6, 16)])
+def test_strided_conv_is_nn_conv_in_parameters_outputs_and_gradients(shape):
+    """The CNN's im2col convolution: nn.Conv((3, 3), strides 2, SAME)'s parameters (so checkpoints
+    of either load in both), its outputs and both gradients, at even and odd image sizes."""
+    import flax.linen as nn
+
+    x = jax.random.normal(jax.random.key(1), shape)
+    ref, mine = nn.Conv(8, (3, 3), strides=(2, 2)), M.StridedConv(8)
+    params = ref.init(jax.random.key(0), x)
+    assert jax.tree.all(jax.tree.map(lambda a, b: a.shape == b.shape and bool((a == b).all()),
+                                     params, mine.init(jax.random.key(0), x)))
+    np.testing.assert_allclose(mine.apply(params, x), ref.apply(params, x), rtol=1e-5, atol=1e-5)
+
+    def grads(module):
+        return jax.grad(lambda p, x: jnp.sum(jnp.sin(module.apply(p, x))), argnums=(0, 1))(params, x)
+
+    for got, want in zip(jax.tree.leaves(grads(mine)), jax.tree.leaves(grads(ref))):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
