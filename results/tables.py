@@ -46,7 +46,7 @@ def rq1_table() -> list[str]:
         rows = {r["setting"]: r for r in results["rows"] if r.get("wording", "own split") == "own split"}
         runs = f"{rows['none']['runs']} x {rows['none']['episodes_per_run']}"
         best = max(rows.values(), key=lambda r: r["success_mean"])["setting"]
-        cells = [f"**{cell(rows[s])}**" if s == best else cell(rows[s]) for s in ORDER["rq1"] if s in rows]
+        cells = [("" if s not in rows else f"**{cell(rows[s])}**" if s == best else cell(rows[s])) for s in ORDER["rq1"]]
         extra = "" if results.get("pad_language", "masked") == "masked" else f", pad {results['pad_language']}"
         out.append(f"| {results['env']}{extra} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
                    + f" | {minutes(info['wall'])}, {info['rss']} |")
