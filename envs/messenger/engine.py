@@ -712,6 +712,16 @@ class Scene:
         return slot if within is None or distance <= within else None
 
 
+# The letter of each entity in the text and the picture renderings (the avatar is @, or & carrying).
+SYMBOLS = {ENEMY: "E", MESSAGE: "M", GOAL: "G", DECOY_MESSAGE: "m", DECOY_GOAL: "g"}
+
+
+def describe(scene: "Scene", slot: int) -> str:
+    """One entity in words, as both renderings' legends give it: "E enemy ship (immovable) at row r, column c"."""
+    r, c = scene.cells[slot]
+    return f"{SYMBOLS[slot]} {scene.labels[slot]} ({scene.movement[slot]}) at row {r}, column {c}"
+
+
 def scene(config: MessengerConfig, state: EngineState, index: int = 0) -> Scene:
     """The ``Scene`` of game ``index`` of a batch."""
     cell = state.pos[index] // 2

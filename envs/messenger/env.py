@@ -250,8 +250,7 @@ class MessengerBatch:
     def render_text(self, b: int = 0) -> str:
         """An ASCII picture of game ``b`` (rows from the top) with a legend."""
         scene = engine.scene(self.config, self.state, b)
-        symbols = {engine.ENEMY: "E", engine.MESSAGE: "M", engine.GOAL: "G",
-                   engine.DECOY_MESSAGE: "m", engine.DECOY_GOAL: "g"}
+        symbols = engine.SYMBOLS
         grid = [["." for _ in range(engine.GRID)] for _ in range(engine.GRID)]
         placed = list(scene.cells.items())
         if scene.avatar is not None:
@@ -263,9 +262,7 @@ class MessengerBatch:
         lines += [f"{r:2d} " + " ".join(row) for r, row in enumerate(grid)]
         you = "& you, carrying the message" if scene.carrying else "@ you"
         lines.append(f"{you}; + several sprites in one cell")
-        for slot, cell in scene.cells.items():
-            lines.append(f"{symbols[slot]} {scene.labels[slot]} ({scene.movement[slot]}) at row "
-                         f"{cell[0]}, column {cell[1]}")
+        lines += [engine.describe(scene, slot) for slot in scene.cells]
         return "\n".join(lines)
 
     def render_rgb(self, b: int = 0) -> np.ndarray:

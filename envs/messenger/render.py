@@ -34,7 +34,7 @@ INK = (30, 30, 30)
 COLOURS = {ENEMY: (214, 39, 40), MESSAGE: (31, 119, 220), GOAL: (44, 160, 44),
            DECOY_MESSAGE: (148, 103, 189), DECOY_GOAL: (140, 86, 75), AVATAR: (255, 246, 200)}
 CARRYING_FRAME = (255, 176, 0)  # the avatar's frame once it carries the message
-LETTERS = {ENEMY: "E", MESSAGE: "M", GOAL: "G", DECOY_MESSAGE: "m", DECOY_GOAL: "g"}
+LETTERS = engine.SYMBOLS
 
 
 @functools.cache
@@ -84,9 +84,7 @@ def legend(scene: engine.Scene) -> list[tuple[int | None, str]]:
         carrying = ", carrying the message" if scene.carrying else ""
         lines = [(AVATAR, f"{_letter(AVATAR, scene.carrying)} you{carrying} at row "
                           f"{scene.avatar[0]}, column {scene.avatar[1]}")]
-    for slot, (r, c) in sorted(scene.cells.items()):
-        lines.append((slot, f"{LETTERS[slot]} {scene.labels[slot]} ({scene.movement[slot]}) at "
-                            f"row {r}, column {c}"))
+    lines += [(slot, engine.describe(scene, slot)) for slot in sorted(scene.cells)]
     return lines
 
 
