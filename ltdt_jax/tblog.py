@@ -43,8 +43,26 @@ def seed_dir(agent_dir: str | Path, seed: int) -> Path:
     return Path(agent_dir) / SUBDIR / f"seed_{int(seed)}"
 
 
+def _tensorboardx():
+    """``tensorboardX``, imported without PyTorch where PyTorch is not loaded yet.
+
+    tensorboardX's package ``__init__`` imports torch when it is installed (3.3 s of a 7 s process
+    start, measured with ``python -X importtime``) only to accept torch tensors as values; this
+    module logs Python floats, so the import is hidden from it while it loads.
+    """
+    if "tensorboardX" in sys.modules or "torch" in sys.modules:
+        import tensorboardX
+        return tensorboardX
+    sys.modules["torch"] = None  # makes `import torch` raise ImportError, which tensorboardX handles
+    try:
+        import tensorboardX
+    finally:
+        del sys.modules["torch"]
+    return tensorboardX
+
+
 def _writer(log_dir: Path):
-    from tensorboardX import SummaryWriter
+    SummaryWriter = _tensorboardx().SummaryWriter
 
     log_dir.mkdir(parents=True, exist_ok=True)
     # flush_secs: a long chunk's curve shows up without waiting for the default two minutes.
@@ -115,6 +133,7 @@ def log_evaluation(agent_dir: str | Path, result: Mapping[str, Any], seeds: Sequ
 
 def _records(path: Path) -> Iterator[bytes]:
     """The records of a TFRecord file: u64 length, u32 masked CRC of it, data, u32 masked CRC."""
+    _tensorboardx()
     from tensorboardX.record_writer import masked_crc32c
 
     data = Path(path).read_bytes()
@@ -140,6 +159,7 @@ def _records(path: Path) -> Iterator[bytes]:
 def read_scalars(path: str | Path) -> list[tuple[str, int, float]]:
     """(tag, step, value) of every scalar in one event file, or in every event file under a
     directory, in file order."""
+    _tensorboardx()
     from tensorboardX.proto import event_pb2
 
     path = Path(path)

@@ -3,6 +3,10 @@ evaluation its success and return; the files read back (TFRecord framing and CRC
 the numbers in metrics.jsonl and the evaluation's results. (The default suite also checks the
 event files of the experiments' shared toy run, in test_experiments.py.)"""
 import json
+import os
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -90,3 +94,14 @@ def test_experiment_logs_training_and_evaluation(tmp_path):
         assert ("eval/rq1/simulated-human/return", 40) in scalars
     rq1.run([*fast, "--run-dir", str(tmp_path / "off"), "--no-tensorboard"])
     assert not list((tmp_path / "off").rglob("events.out.tfevents.*"))
+
+
+def test_writing_events_does_not_load_pytorch(tmp_path):
+    """tensorboardX would import torch (seconds of every command's start) only to accept tensors."""
+    code = ("import sys; from ltdt_jax import tblog; log = tblog.TrainLog(sys.argv[1], [0]); "
+            "log.log(1, [0.5], [1.0], 1e-3, 2.0); log.close(); "
+            "assert 'torch' not in sys.modules, 'torch was imported'; "
+            "assert tblog.read_scalars(sys.argv[1])[0][:2] == ('train/loss', 1)")
+    out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1])))
+    assert out.returncode == 0, out.stderr
