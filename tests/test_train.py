@@ -151,13 +151,17 @@ SCRIPT = textwrap.dedent("""
     from ltdt_jax.config import ModelConfig, TrainConfig
     model = ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1,
                         n_heads=1, context_len=3, max_timestep=16, dropout=0.1)
-    cfg = TrainConfig(batch_size=8, learning_rate=3e-3, warmup_steps=4, num_steps=150, steps_per_call=5,
+    cfg = TrainConfig(batch_size=8, learning_rate=3e-3, warmup_steps=4, num_steps=60, steps_per_call=5,
                       checkpoint_every=5, grad_clip=1.0, max_to_keep=2)
     T.train(model, cfg, random_dataset(), sys.argv[1], seeds=[0, 1], progress=False)
     print("DONE")
 """)
 
 
+# Slow (47 s, three processes): the default suite checks resuming in process
+# (test_resume_equals_uninterrupted, test_checkpoint_integrity.py); the slow fault injection kills
+# whole runs in every phase.
+@pytest.mark.slow
 def test_sigkill_mid_run_resumes_from_the_latest_checkpoint(tmp_path):
     script = tmp_path / "run.py"
     script.write_text(SCRIPT.format(tests=str(Path(__file__).parent)))
@@ -176,7 +180,7 @@ def test_sigkill_mid_run_resumes_from_the_latest_checkpoint(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     killed_at = Checkpointer(ckpt_dir).latest_step()
-    assert killed_at is not None and 0 < killed_at < 150
+    assert killed_at is not None and 0 < killed_at < 60
     out = subprocess.run([sys.executable, str(script), str(run_dir)], env=env, capture_output=True, text=True, timeout=300)
     assert "DONE" in out.stdout, out.stdout + out.stderr
     fresh = subprocess.run([sys.executable, str(script), str(tmp_path / "fresh")], env=env, capture_output=True, text=True, timeout=300)
