@@ -4,7 +4,15 @@ Efficiency is the path-weighted return r * L* / max(L, L*). For each task config
 is the pool-H+F agent's mean efficiency minus the no-language agent's, and the difficulty is the
 no-language agent's success rate there (lower = harder).
 
+A configuration is the environment's label of an episode (``--configuration label``: its
+``configuration`` where it gives one, else the task description; HomeGrid groups by task, and
+Messenger's and ALFWorld's descriptions name one game each), or each evaluation game, the same
+episode seed across the runs (``--configuration game``; MetaWorld, whose one task text would make a
+single configuration). The paper's quadratic fit needs at least 3 configurations: with fewer the
+command fails and says why, rather than write a table without a fit.
+
     python -m experiments.difficulty --env homegrid
+    python -m experiments.difficulty --env metaworld --configuration game
 """
 from __future__ import annotations
 
@@ -14,21 +22,27 @@ from pathlib import Path
 import numpy as np
 
 from experiments.common import Context, add_teacher_args, base_parser, check_common, main_guard, write_json
+from ltdt_jax.errors import RunError
 
 
 def parse(argv=None):
     p = base_parser(__doc__.splitlines()[0])
     add_teacher_args(p)
-    p.add_argument("--min-episodes", type=int, default=2, help="skip configurations with fewer episodes per agent")
+    p.add_argument("--configuration", choices=("label", "game"), default="label",
+                   help="what a configuration is: the environment's label (else the task description) "
+                        "or each evaluation game across the runs")
+    # 1: a configuration that is one game (Messenger's descriptions) has one episode per run, and
+    # was skipped at the earlier default of 2, leaving no configuration at all.
+    p.add_argument("--min-episodes", type=int, default=1, help="skip configurations with fewer episodes per run")
     args = p.parse_args(argv)
     check_common(args)
     return args
 
 
-def per_configuration(evaluation) -> dict[str, dict[str, float]]:
+def per_configuration(evaluation, by: str = "label") -> dict[str, dict[str, float]]:
     groups = defaultdict(list)
     for e in evaluation["episodes"]:
-        groups[e["configuration"]].append(e)
+        groups[e["configuration"] if by == "label" else f"game {e['episode_seed']}"].append(e)
     return {c: {"success": float(np.mean([e["success"] for e in es])),
                 "efficiency": float(np.nanmean([e["path_weighted_return"] for e in es])),
                 "episodes": len(es)} for c, es in groups.items()}
@@ -39,8 +53,10 @@ def run(argv=None) -> dict:
     ctx = Context(args, "difficulty")
     num = args.trajectories or ctx.sizes.rq1_trajectories
     datasets = ctx.datasets("rq1", num, ["none", "pool_hf"])
-    base = per_configuration(ctx.evaluation(ctx.agent("rq1-none", datasets["none"]), "rq1", args.teacher))
-    lang = per_configuration(ctx.evaluation(ctx.agent("rq1-pool_hf", datasets["pool_hf"]), "rq1", args.teacher))
+    base = per_configuration(ctx.evaluation(ctx.agent("rq1-none", datasets["none"]), "rq1", args.teacher),
+                             args.configuration)
+    lang = per_configuration(ctx.evaluation(ctx.agent("rq1-pool_hf", datasets["pool_hf"]), "rq1", args.teacher),
+                             args.configuration)
     rows = []
     for config in sorted(set(base) & set(lang)):
         if min(base[config]["episodes"], lang[config]["episodes"]) < args.min_episodes * len(ctx.seeds):
@@ -49,13 +65,19 @@ def run(argv=None) -> dict:
                      "no_language_success": base[config]["success"],
                      "efficiency_gain": lang[config]["efficiency"] - base[config]["efficiency"],
                      "episodes": base[config]["episodes"]})
-    fit = None
-    if len(rows) >= 3:
-        x = np.array([r["difficulty"] for r in rows])
-        y = np.array([r["efficiency_gain"] for r in rows])
-        fit = np.polyfit(x, y, 2).tolist() if np.ptp(x) > 0 else None
+    x = np.array([r["difficulty"] for r in rows])
+    if len(rows) < 3 or np.ptp(x) == 0:
+        sizes = sorted(g["episodes"] for g in base.values())
+        raise RunError(
+            f"{len(rows)} task configuration(s) with at least --min-episodes {args.min_episodes} episode(s) per run "
+            f"and {len(set(x.tolist()))} distinct difficulties in {args.env} (--configuration {args.configuration}: "
+            f"{len(base)} configurations of {sizes[0] if sizes else 0}-{sizes[-1] if sizes else 0} episodes over "
+            f"{len(ctx.seeds)} runs); the quadratic fit needs 3 configurations of different difficulty: "
+            "try --configuration game, more --eval-episodes or a lower --min-episodes")
+    fit = np.polyfit(x, np.array([r["efficiency_gain"] for r in rows]), 2).tolist()
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
-            "eval_episodes": ctx.eval_episodes, "teacher": args.teacher, "quadratic_fit": fit,
+            "eval_episodes": ctx.eval_episodes, "teacher": args.teacher, "configuration": args.configuration,
+            "min_episodes": args.min_episodes, "quadratic_fit": fit,
             "configurations": len(rows), "timings_s": ctx.times.report()}
     write_json(ctx.run_dir / "results.json", {"command": "difficulty", **meta, "rows": rows})
     _write_outputs(ctx.run_dir, rows, meta, fit, args.env)
@@ -69,9 +91,8 @@ def _write_outputs(run_dir: Path, rows, meta, fit, env):
     write_atomic(run_dir / "results.csv", _csv(rows))
     write_atomic(run_dir / "episodes.csv", _csv(rows))
     lines = [f"# difficulty: {env} ({meta['preset']})", "",
-             f"{len(rows)} task configurations; quadratic fit of gain on difficulty: "
-             + ("none (fewer than 3 configurations or one difficulty)" if fit is None else
-                " ".join(f"{c:+.3f}x^{2 - i}" for i, c in enumerate(fit))), "",
+             f"{len(rows)} task configurations (--configuration {meta['configuration']}); quadratic fit of gain "
+             "on difficulty: " + " ".join(f"{c:+.3f}x^{2 - i}" for i, c in enumerate(fit)), "",
              "| configuration | difficulty (1 - no-language success) | efficiency gain |", "|---|---|---|"]
     for r in sorted(rows, key=lambda r: r["difficulty"]):
         lines.append(f"| {r['configuration'][:60]} | {r['difficulty']:.3f} | {r['efficiency_gain']:+.3f} |")
@@ -86,10 +107,9 @@ def _write_outputs(run_dir: Path, rows, meta, fit, env):
     x = np.array([r["difficulty"] for r in rows])
     y = np.array([r["efficiency_gain"] for r in rows])
     ax.scatter(x, y, s=14, alpha=0.7)
-    if fit is not None:
-        grid = np.linspace(x.min(), x.max(), 100)
-        ax.plot(grid, np.polyval(fit, grid), color="C3", label="quadratic fit")
-        ax.legend(fontsize=8)
+    grid = np.linspace(x.min(), x.max(), 100)
+    ax.plot(grid, np.polyval(fit, grid), color="C3", label="quadratic fit")
+    ax.legend(fontsize=8)
     ax.axhline(0, color="grey", lw=0.5)
     ax.set_xlabel("task difficulty (1 - no-language success rate)")
     ax.set_ylabel("efficiency gain (path-weighted return)")

@@ -5,6 +5,7 @@ import pytest
 
 import experiments.common as common
 from experiments import aligned, corrupted, difficulty, frequency, rq1, rq2
+from ltdt_jax.errors import RunError
 
 FAST = ["--no-progress", "--train-steps", "60", "--eval-episodes", "6", "--trajectories", "40", "--seeds", "0", "1"]
 OUTPUTS = ("config.json", "results.json", "results.csv", "episodes.csv", "summary.md", "figure.png")
@@ -112,8 +113,12 @@ def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     assert [r["teacher"] for r in out["rows"]] == ["empty", "empty", "disturbed"]
     out = aligned.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert len(out["rows"]) == 10
-    out = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), "--min-episodes", "1", *FAST])
-    assert out["rows"] and all(0 <= r["difficulty"] <= 1 for r in out["rows"])
+    out = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
+    assert len(out["rows"]) >= 3 and all(0 <= r["difficulty"] <= 1 for r in out["rows"])
+    games = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), "--configuration", "game", *FAST])
+    assert len(games["rows"]) > len(out["rows"]) and all(r["configuration"].startswith("game ") for r in games["rows"])
+    with pytest.raises(RunError, match=r"0 task configuration\(s\).*try --configuration game"):  # not a table without a fit
+        difficulty.run(["--env", "toy", "--run-dir", str(run_dir), "--min-episodes", "1000", *FAST])
     assert set((run_dir / "agents").iterdir()) == before  # nothing was trained again
     assert_outputs(run_dir)
 
