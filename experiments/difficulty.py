@@ -43,8 +43,11 @@ def per_configuration(evaluation, by: str = "label") -> dict[str, dict[str, floa
     groups = defaultdict(list)
     for e in evaluation["episodes"]:
         groups[e["configuration"] if by == "label" else f"game {e['episode_seed']}"].append(e)
-    return {c: {"success": float(np.mean([e["success"] for e in es])),
-                "efficiency": float(np.nanmean([e["path_weighted_return"] for e in es])),
+    def efficiency(es):  # NaN where no episode has an expert length
+        values = np.array([e["path_weighted_return"] for e in es], float)
+        return float(values[np.isfinite(values)].mean()) if np.isfinite(values).any() else float("nan")
+
+    return {c: {"success": float(np.mean([e["success"] for e in es])), "efficiency": efficiency(es),
                 "episodes": len(es)} for c, es in groups.items()}
 
 
@@ -57,9 +60,12 @@ def run(argv=None) -> dict:
                              args.configuration)
     lang = per_configuration(ctx.evaluation(ctx.agent("rq1-pool_hf", datasets["pool_hf"]), "rq1", args.teacher),
                              args.configuration)
-    rows = []
+    rows, undefined = [], 0
     for config in sorted(set(base) & set(lang)):
         if min(base[config]["episodes"], lang[config]["episodes"]) < args.min_episodes * len(ctx.seeds):
+            continue
+        if not (np.isfinite(base[config]["efficiency"]) and np.isfinite(lang[config]["efficiency"])):
+            undefined += 1  # no episode with an expert length (the expert found no path): no efficiency
             continue
         rows.append({"configuration": config, "difficulty": 1.0 - base[config]["success"],
                      "no_language_success": base[config]["success"],
@@ -75,9 +81,12 @@ def run(argv=None) -> dict:
             f"{len(ctx.seeds)} runs); the quadratic fit needs 3 configurations of different difficulty: "
             "try --configuration game, more --eval-episodes or a lower --min-episodes")
     fit = np.polyfit(x, np.array([r["efficiency_gain"] for r in rows]), 2).tolist()
+    if not np.all(np.isfinite(fit)):
+        raise RunError(f"the quadratic fit of {args.env}'s efficiency gains is not finite ({fit}); nothing was written")
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
             "eval_episodes": ctx.eval_episodes, "teacher": args.teacher, "configuration": args.configuration,
-            "min_episodes": args.min_episodes, "quadratic_fit": fit,
+            "min_episodes": args.min_episodes,
+            "configurations_without_expert_length": undefined, "quadratic_fit": fit,
             "configurations": len(rows), "timings_s": ctx.times.report()}
     write_json(ctx.run_dir / "results.json", {"command": "difficulty", **meta, "rows": rows})
     _write_outputs(ctx.run_dir, rows, meta, fit, args.env)
@@ -91,7 +100,9 @@ def _write_outputs(run_dir: Path, rows, meta, fit, env):
     write_atomic(run_dir / "results.csv", _csv(rows))
     write_atomic(run_dir / "episodes.csv", _csv(rows))
     lines = [f"# difficulty: {env} ({meta['preset']})", "",
-             f"{len(rows)} task configurations (--configuration {meta['configuration']}); quadratic fit of gain "
+             f"{len(rows)} task configurations (--configuration {meta['configuration']}"
+             + (f"; {meta['configurations_without_expert_length']} more without an expert path length, left out"
+                if meta["configurations_without_expert_length"] else "") + "); quadratic fit of gain "
              "on difficulty: " + " ".join(f"{c:+.3f}x^{2 - i}" for i, c in enumerate(fit)), "",
              "| configuration | difficulty (1 - no-language success) | efficiency gain |", "|---|---|---|"]
     for r in sorted(rows, key=lambda r: r["difficulty"]):

@@ -123,6 +123,17 @@ def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     assert_outputs(run_dir)
 
 
+def test_difficulty_groups_episodes_and_leaves_no_efficiency_where_no_expert_length():
+    nan = float("nan")  # the path-weighted return of a game the expert found no path in
+    episodes = [dict(configuration="a", episode_seed=1, success=1.0, path_weighted_return=0.5),
+                dict(configuration="a", episode_seed=2, success=0.0, path_weighted_return=nan),
+                dict(configuration="b", episode_seed=3, success=0.0, path_weighted_return=nan)]
+    groups = difficulty.per_configuration({"episodes": episodes})
+    assert groups["a"] == {"success": 0.5, "efficiency": 0.5, "episodes": 2}
+    assert groups["b"]["episodes"] == 1 and groups["b"]["efficiency"] != groups["b"]["efficiency"]  # NaN
+    assert sorted(difficulty.per_configuration({"episodes": episodes}, "game")) == ["game 1", "game 2", "game 3"]
+
+
 @pytest.mark.slow  # 5.7 min of the default run's 15 (2-core CPU, loaded); the toy rq1 above runs the same
 # pipeline, and tests/test_messenger_*.py and test_vector_env.py check Messenger's data, language and evaluation
 def test_messenger_rq1_smoke(tmp_path):
