@@ -87,7 +87,7 @@ def run(argv=None) -> dict:
             "eval_episodes": ctx.eval_episodes, "teacher": args.teacher, "configuration": args.configuration,
             "min_episodes": args.min_episodes,
             "configurations_without_expert_length": undefined, "quadratic_fit": fit,
-            "configurations": len(rows), "timings_s": ctx.times.report()}
+            "configurations": len(rows), **ctx.protocol(), "timings_s": ctx.times.report()}
     write_json(ctx.run_dir / "results.json", {"command": "difficulty", **meta, "rows": rows})
     _write_outputs(ctx.run_dir, rows, meta, fit, args.env)
     print((ctx.run_dir / "summary.md").read_text())
