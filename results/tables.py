@@ -71,6 +71,54 @@ def voice_table() -> list[str]:
     return out
 
 
+def options_table() -> list[str]:
+    """Pool H+F under the own test split and the new voice for each new-voice training option
+    (the voice-* folders, which train only no language and pool H+F), beside the paper's default
+    (the rq1 folder of the same environment and train silence)."""
+    out = ["| environment | train silence | training option | pool H+F, own split | pool H+F, new voice "
+           "| robustness fraction | wall, peak RSS |", "|---" * 7 + "|"]
+    runs = [(f, "paper default (clean sentences)") for f in sorted(HERE.glob("rq1-*/results.json"))]
+    runs += [(f, None) for f in sorted(HERE.glob("voice-*/results.json"))]
+    rows = []
+    for folder, label in runs:
+        results, info = load(folder.parent.name)
+        rob = (results.get("robustness") or {}).get("pool_hf")
+        if rob is None or results.get("pad_language", "masked") != "masked":
+            continue
+        if label is None:
+            label = ", ".join(name for name, on in (
+                (f"--word-noise {results.get('word_noise')}", results.get("word_noise")),
+                ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles"))) if on)
+        fraction = "undefined" if rob["fraction"] is None else f"{rob['fraction']:.2f}"
+        own, voice = rob["success_own"], rob["success_voice"]
+        rows.append((results["env"], results.get("train_silence", 0), label != "paper default (clean sentences)",
+                     f"| {results['env']} | {results.get('train_silence', 0)} | {label} | {own['mean']:.2f} ± {own['ci95']:.2f} "
+                     f"| {voice['mean']:.2f} ± {voice['ci95']:.2f} | {fraction} | {minutes(info['wall'])}, {info['rss']} |"))
+    return out + [r[-1] for r in sorted(rows, key=lambda r: r[:3])]
+
+
+def difficulty_table() -> list[str]:
+    """One row per difficulty folder: the quadratic fit of efficiency gain on difficulty and the
+    shape it describes (the paper's: a rise, then a decline, i.e. a concave fit peaking inside)."""
+    out = ["| environment | train silence | configurations (left out: no expert length) | fit a x^2 + b x + c "
+           "| shape over the observed difficulties | wall, peak RSS |", "|---" * 6 + "|"]
+    for folder in sorted(HERE.glob("difficulty-*/results.json")):
+        results, info = load(folder.parent.name)
+        a, b, c = results["quadratic_fit"]
+        xs = [r["difficulty"] for r in results["rows"]]
+        peak = -b / (2 * a) if a else None
+        if a < 0 and min(xs) < peak < max(xs):
+            shape = f"rises, then declines (peak at {peak:.2f})"
+        elif a < 0:
+            shape = f"{'rising' if peak >= max(xs) else 'falling'} throughout (concave, peak at {peak:.2f})"
+        else:
+            shape = f"falls, then rises (convex, lowest at {peak:.2f})"
+        out.append(f"| {results['env']} | {results.get('train_silence', 0)} | {results['configurations']} "
+                   f"({results.get('configurations_without_expert_length', 0)}; --configuration {results.get('configuration', 'label')}) "
+                   f"| {a:+.2f} x^2 {b:+.2f} x {c:+.2f} | {shape} | {minutes(info['wall'])}, {info['rss']} |")
+    return out
+
+
 def line_table(command: str, x_key: str) -> list[str]:
     """One row per result folder of ``command``: its train silence, then success at each ``x_key``."""
     out = []
@@ -86,16 +134,43 @@ def line_table(command: str, x_key: str) -> list[str]:
     return out
 
 
+def rq2_table(metric: str = "success") -> list[str]:
+    """One row per rq2 folder and pre-training setting: ``metric`` on the unseen task after each
+    number of adaptation trajectories."""
+    out = []
+    for folder in sorted(HERE.glob("rq2-*/results.json")):
+        results, info = load(folder.parent.name)
+        shots = sorted({r["shots"] for r in results["rows"]})
+        if not out:
+            out += ["| environment | train silence | pre-training language | runs x episodes | "
+                    + " | ".join(f"{n} shots" for n in shots) + " | wall, peak RSS |", "|---" * (len(shots) + 5) + "|"]
+        for i, setting in enumerate(dict.fromkeys(r["setting"] for r in results["rows"])):
+            rows = {r["shots"]: r for r in results["rows"] if r["setting"] == setting}
+            first = rows[shots[0]]
+            cost = f"{minutes(info['wall'])}, {info['rss']}" if i == 0 else ""  # one command per folder
+            out.append(f"| {results['env']} | {results.get('train_silence', 0)} | {LABELS[setting]} | "
+                       f"{first['runs']} x {first['episodes_per_run']} | " + " | ".join(cell(rows[n], metric) for n in shots)
+                       + f" | {cost} |")
+    return out
+
+
 def main(argv=None) -> None:
-    which = (argv or sys.argv[1:]) or ["rq1", "voice", "frequency", "corrupted"]
+    which = (argv or sys.argv[1:]) or ["rq1", "voice", "options", "rq2", "frequency", "corrupted", "difficulty"]
     if "rq1" in which:
         print("\n".join(rq1_table()), end="\n\n")
     if "voice" in which:
         print("\n".join(voice_table()), end="\n\n")
+    if "options" in which:
+        print("\n".join(options_table()), end="\n\n")
+    if "rq2" in which:
+        print("\n".join(rq2_table()), end="\n\n")
+        print("\n".join(rq2_table("return")), end="\n\n")
     if "frequency" in which:
         print("\n".join(line_table("frequency", "p")), end="\n\n")
     if "corrupted" in which:
         print("\n".join(line_table("corrupted", "condition")), end="\n\n")
+    if "difficulty" in which:
+        print("\n".join(difficulty_table()), end="\n\n")
 
 
 if __name__ == "__main__":
