@@ -1,8 +1,8 @@
 """Efficiency gain against task difficulty (the paper's scatter with a quadratic fit).
 
 Efficiency is the path-weighted return r * L* / max(L, L*). For each task configuration, the gain
-is the pool-H+F agent's mean efficiency minus the no-language agent's, and the difficulty is the
-no-language agent's success rate there (lower = harder).
+is the pool-H+F agent's mean efficiency minus the no-language agent's, and the difficulty is one
+minus the no-language agent's success rate there (the paper ranks by that success: lower = harder).
 
 A configuration is the environment's label of an episode (``--configuration label``: its
 ``configuration`` where it gives one, else the task description; HomeGrid groups by task, and
@@ -43,6 +43,7 @@ def per_configuration(evaluation, by: str = "label") -> dict[str, dict[str, floa
     groups = defaultdict(list)
     for e in evaluation["episodes"]:
         groups[e["configuration"] if by == "label" else f"game {e['episode_seed']}"].append(e)
+
     def efficiency(es):  # NaN where no episode has an expert length
         values = np.array([e["path_weighted_return"] for e in es], float)
         return float(values[np.isfinite(values)].mean()) if np.isfinite(values).any() else float("nan")

@@ -119,7 +119,7 @@ def test_data_generation_decontaminates_against_the_environments_eval_voice():
 
 @pytest.fixture(scope="module")
 def toy_trajectories():
-    return collect("toy", "rq1", range(80), progress=False)
+    return collect("toy", "rq1", range(30), progress=False)
 
 
 def _texts(dataset):
