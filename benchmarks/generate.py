@@ -21,7 +21,8 @@ def main(argv=None):
     p.add_argument("--task-set", default="rq1")
     p.add_argument("--trajectories", type=int, default=200)
     p.add_argument("--workers", type=int, nargs="+", default=[1, 2])
-    p.add_argument("--settings", nargs="+", default=["template_hf", "pool_hf"])
+    p.add_argument("--settings", nargs="*", default=["template_hf", "pool_hf"],
+                   help="settings to realise and embed after the rollouts (none: rollouts only)")
     args = p.parse_args(argv)
     print(f"# {args.env}/{args.task_set}, {args.trajectories} trajectories, load {os.getloadavg()[0]:.1f}")
     trajectories = None
@@ -32,6 +33,8 @@ def main(argv=None):
         steps = sum(t.length for t in trajectories)
         print(f"collect, {workers} worker(s): {len(trajectories) / elapsed:8.1f} trajectories/s "
               f"{steps / elapsed:9.1f} steps/s ({elapsed:.1f} s, worker start-up included)")
+    if not args.settings:
+        return
     from ltdt_jax.embedding import SentenceEncoder
 
     with tempfile.TemporaryDirectory() as cache:
