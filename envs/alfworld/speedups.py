@@ -15,6 +15,11 @@ same commands with and without these and compares every observation, command lis
   it on the next line; now the context is left out of the copy.
 - ``Rule.parse_conjunctive_query``: the grammar's conditions, re-parsed per command per step;
   cached per text (the Rule is only read).
+- ``textgen.copy_context``: deep-copied a context's variables (the game's entity infos) and
+  mapping (logic variables) for every symbol derived, 46% of the time of ALFWorld's rollouts
+  after the caches above (cProfile of 4 games, ``copy.deepcopy`` under ``copy_context``); only
+  the two dicts are ever changed (``textgen.query`` adds to them), their values are only read,
+  so the dicts are now copied and their values shared.
 
 Together: ``reset`` of a game already seen ~10x faster, ``step`` ~3x faster. Set the environment
 variable ``LTDT_ALFWORLD_SPEEDUPS=0`` to run textworld unmodified.
@@ -96,6 +101,10 @@ def install() -> bool:
         new.context = textgen.copy_context(context)
         return new
 
+    def copy_context(context):
+        return {"state": context["state"], "facts": context["facts"], "variables": dict(context["variables"]),
+                "mapping": dict(context["mapping"]), "entity_infos": context["entity_infos"]}
+
     parse_query = Rule.__dict__["parse_conjunctive_query"].__func__
     queries: dict = {}
 
@@ -107,6 +116,7 @@ def install() -> bool:
     fast_downward.pddl2sas = pddl2sas
     textgen._parse_and_convert = cached_parse_and_convert
     textgen.Symbol.copy = symbol_copy
+    textgen.copy_context = copy_context
     Rule.parse_conjunctive_query = classmethod(cached_parse_query)
     _installed = True
     return True
