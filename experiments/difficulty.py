@@ -79,8 +79,9 @@ def run(argv=None) -> dict:
             f"{len(rows)} task configuration(s) with at least --min-episodes {args.min_episodes} episode(s) per run "
             f"and {len(set(x.tolist()))} distinct difficulties in {args.env} (--configuration {args.configuration}: "
             f"{len(base)} configurations of {sizes[0] if sizes else 0}-{sizes[-1] if sizes else 0} episodes over "
-            f"{len(ctx.seeds)} runs); the quadratic fit needs 3 configurations of different difficulty: "
-            "try --configuration game, more --eval-episodes or a lower --min-episodes")
+            f"{len(ctx.seeds)} runs, {undefined} of them left out for want of an expert path length, without which "
+            "the path-weighted return is undefined); the quadratic fit needs 3 configurations of different "
+            "difficulty: try --configuration game, more --eval-episodes or a lower --min-episodes")
     fit = np.polyfit(x, np.array([r["efficiency_gain"] for r in rows]), 2).tolist()
     if not np.all(np.isfinite(fit)):
         raise RunError(f"the quadratic fit of {args.env}'s efficiency gains is not finite ({fit}); nothing was written")

@@ -119,7 +119,9 @@ def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     assert len(games["rows"]) > len(out["rows"]) and all(r["configuration"].startswith("game ") for r in games["rows"])
     saved = json.loads((run_dir / "results.json").read_text())
     assert (saved["configuration"], saved["train_silence"], saved["pad_language"]) == ("game", 0.0, "masked")
-    with pytest.raises(RunError, match=r"0 task configuration\(s\).*try --configuration game"):  # not a table without a fit
+    # not a table without a fit: the error says how many configurations were left out and why
+    with pytest.raises(RunError, match=r"0 task configuration\(s\).*0 of them left out for want of an expert "
+                                       r"path length.*try --configuration game"):
         difficulty.run(["--env", "toy", "--run-dir", str(run_dir), "--min-episodes", "1000", *FAST])
     assert set((run_dir / "agents").iterdir()) == before  # nothing was trained again
     assert_outputs(run_dir)
