@@ -104,6 +104,11 @@ SIZES: dict[tuple[str, str], Sizes] = {
 
 # Keyword arguments an environment needs at evaluation, beside its task set's (held-out games).
 EVAL_ENV_KWARGS: dict[str, Mapping[str, Any]] = {"alfworld": {"split": "eval"}}
+# What an environment needs to report the expert's path length L* (``info["expert_length"]``), for
+# the path-weighted return: MetaWorld runs a clean expert from the same scene at every reset for it,
+# which doubles a reset's cost, so only the commands that need L* ask (``difficulty``); the others'
+# MetaWorld evaluations have no path-weighted return.
+EXPERT_LENGTH_ENV_KWARGS: dict[str, Mapping[str, Any]] = {"metaworld": {"with_expert_length": True}}
 TRAIN_ENV_KWARGS: dict[str, Mapping[str, Any]] = {"alfworld": {"split": "train"}}
 # Data generation keeps only successful trajectories here, as the official code does.
 KEEP_SUCCESSFUL_ONLY = {"metaworld"}
@@ -731,9 +736,11 @@ class Context:
         return make_teacher(name, self.spec, pool=pool, **resolve_teacher_options(self.args, name, options))
 
     def evaluation(self, agent_dir: Path, task_set: str, teacher: str, teacher_options: Mapping | None = None,
-                   eval_offset: int = EVAL_SEED_OFFSET, eval_pool: Path | None = None) -> dict:
+                   eval_offset: int = EVAL_SEED_OFFSET, eval_pool: Path | None = None,
+                   env_overrides: Mapping[str, Any] | None = None) -> dict:
         """Per-episode results of every seed's agent with one teacher (cached by key), worded from
-        the test split of ``eval_pool`` (default: --eval-pool, else the training pool)."""
+        the test split of ``eval_pool`` (default: --eval-pool, else the training pool);
+        ``env_overrides`` are extra environment keyword arguments (part of the key when given)."""
         from ltdt_jax.checkpoint import load_agent
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
@@ -743,13 +750,14 @@ class Context:
         key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": said_by(options),
                       "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder,
                       "pool": file_digest(eval_pool),  # the pool the teacher words its feedback from
-                      "teachers": TEACHERS_VERSION})
+                      "teachers": TEACHERS_VERSION, **({"env": dict(env_overrides)} if env_overrides else {})})
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
         cached = read_checked_json(out, self.log)
         if cached is not None:
             return cached
         model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
-        env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}))
+        env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}),
+                          **(env_overrides or {}))
         seeds = [eval_offset + i for i in range(self.eval_episodes)]
         teacher_obj = self.teacher(teacher, eval_pool=eval_pool, **options)
         with self.times("evaluation"):

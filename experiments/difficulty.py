@@ -8,7 +8,8 @@ A configuration is the environment's label of an episode (``--configuration labe
 ``configuration`` where it gives one, else the task description; HomeGrid groups by task, and
 Messenger's and ALFWorld's descriptions name one game each), or each evaluation game, the same
 episode seed across the runs (``--configuration game``; MetaWorld, whose one task text would make a
-single configuration). The paper's quadratic fit needs at least 3 configurations: with fewer the
+single configuration). MetaWorld is evaluated here with its clean expert run at each reset, for the
+expert path length the efficiency needs (``EXPERT_LENGTH_ENV_KWARGS``; an evaluation of its own). The paper's quadratic fit needs at least 3 configurations: with fewer the
 command fails and says why, rather than write a table without a fit.
 
     python -m experiments.difficulty --env homegrid
@@ -21,7 +22,8 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.common import Context, add_teacher_args, base_parser, check_common, main_guard, write_json
+from experiments.common import (EXPERT_LENGTH_ENV_KWARGS, Context, add_teacher_args, base_parser, check_common,
+                                main_guard, write_json)
 from ltdt_jax.errors import RunError
 
 
@@ -57,10 +59,11 @@ def run(argv=None) -> dict:
     ctx = Context(args, "difficulty")
     num = args.trajectories or ctx.sizes.rq1_trajectories
     datasets = ctx.datasets("rq1", num, ["none", "pool_hf"])
-    base = per_configuration(ctx.evaluation(ctx.agent("rq1-none", datasets["none"]), "rq1", args.teacher),
-                             args.configuration)
-    lang = per_configuration(ctx.evaluation(ctx.agent("rq1-pool_hf", datasets["pool_hf"]), "rq1", args.teacher),
-                             args.configuration)
+    expert = EXPERT_LENGTH_ENV_KWARGS.get(args.env)  # L*, for the path-weighted return (MetaWorld)
+    base = per_configuration(ctx.evaluation(ctx.agent("rq1-none", datasets["none"]), "rq1", args.teacher,
+                                            env_overrides=expert), args.configuration)
+    lang = per_configuration(ctx.evaluation(ctx.agent("rq1-pool_hf", datasets["pool_hf"]), "rq1", args.teacher,
+                                            env_overrides=expert), args.configuration)
     rows, undefined = [], 0
     for config in sorted(set(base) & set(lang)):
         if min(base[config]["episodes"], lang[config]["episodes"]) < args.min_episodes * len(ctx.seeds):
