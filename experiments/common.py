@@ -859,6 +859,8 @@ def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str)
     few_runs = bool(rows) and min(r["runs"] for r in rows) < MIN_RUNS_FOR_CI
 
     def cell(row, m):
+        if not np.isfinite(row[f"{m}_mean"]):
+            return "n/a"  # the path-weighted return where no episode had an expert length
         err = row.get(f"{m}_episode_se" if few_runs else f"{m}_ci95")
         err_text = "" if err is None or not np.isfinite(err) else f" ± {err:.3f}"
         return f"{row[f'{m}_mean']:.3f}{err_text}"
@@ -874,6 +876,9 @@ def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str)
     else:
         lines.append("Mean over runs (seeds); ± is the 95% confidence half-width over runs.")
     lines.append(failed_requests_line(rows))
+    if any(not np.isfinite(r["path_weighted_return_mean"]) for r in rows):
+        lines.append("Path-weighted: n/a where no episode had the expert's path length (MetaWorld's evaluations "
+                     "run no clean expert; `difficulty` asks for it).")
     if meta.get("preset") == "smoke":
         lines += ["", SMOKE_NOTES.get(meta.get("env"), SMOKE_PLUMBING)]
     return "\n".join(lines) + "\n"

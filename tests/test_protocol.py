@@ -234,3 +234,10 @@ def test_a_smoke_summary_says_whether_it_supports_a_conclusion(monkeypatch):
     measured = common.summary_markdown("rq1", [_row(2)], {"env": "messenger", "preset": "smoke"}, "success")
     assert "measured: pool H+F above no language" in measured and common.SMOKE_PLUMBING not in measured
     assert "smoke" not in common.summary_markdown("rq1", [_row(5)], {"env": "homegrid", "preset": "medium"}, "success")
+
+
+def test_a_summary_says_why_the_path_weighted_return_is_missing():
+    row = dict(_row(5), path_weighted_return_mean=float("nan"), path_weighted_return_ci95=float("nan"))
+    text = common.summary_markdown("rq1", [row], {"env": "metaworld", "preset": "medium"}, "success")
+    assert "| n/a |" in text and "nan" not in text and "no episode had the expert's path length" in text
+    assert "n/a" not in common.summary_markdown("rq1", [_row(5)], {"env": "homegrid", "preset": "medium"}, "success")
