@@ -244,6 +244,7 @@ class AlfworldEnv(gymnasium.Env):
         self._np_random_feedback = np.random.default_rng(0)
         self._episode_active = False
         self.game: data.Game | None = None
+        self._facts_of: tuple[Any, tuple] | None = None  # (the game state, its facts), see _facts
 
     # -- set-up helpers ------------------------------------------------------------------------
 
@@ -404,8 +405,14 @@ class AlfworldEnv(gymnasium.Env):
             raise ValueError(f"the game's opening text has no 'Your task is to: ...': {intro[-200:]!r}")
         return match.group(1).strip()
 
-    def _facts(self) -> list[tuple[str, tuple[str, ...]]]:
-        return [(f.name, tuple(n.strip() for n in f.names)) for f in self._state["facts"]]
+    def _facts(self) -> tuple[tuple[str, tuple[str, ...]], ...]:
+        """The facts of the current game state, (predicate, entity names). Computed once per state
+        (TextWorld makes a new state at every reset and step): a step asks for them three or four
+        times, which was a fifth of an evaluation step (py-spy of an ALFWorld evaluation)."""
+        state = self._state
+        if self._facts_of is None or self._facts_of[0] is not state:
+            self._facts_of = (state, tuple((f.name, tuple(n.strip() for n in f.names)) for f in state["facts"]))
+        return self._facts_of[1]
 
     def _held(self) -> list[str]:
         return [names[1] for name, names in self._facts() if name == "holds"]
