@@ -106,13 +106,14 @@ def difficulty_table() -> list[str]:
         results, info = load(folder.parent.name)
         a, b, c = results["quadratic_fit"]
         xs = [r["difficulty"] for r in results["rows"]]
-        peak = -b / (2 * a) if a else None
-        if a < 0 and min(xs) < peak < max(xs):
-            shape = f"rises, then declines (peak at {peak:.2f})"
-        elif a < 0:
-            shape = f"{'rising' if peak >= max(xs) else 'falling'} throughout (concave, peak at {peak:.2f})"
-        else:
-            shape = f"falls, then rises (convex, lowest at {peak:.2f})"
+        vertex = -b / (2 * a) if a else float("inf") if b > 0 else float("-inf")
+        kind = "concave" if a < 0 else "convex"
+        if min(xs) < vertex < max(xs):
+            shape = (f"rises, then declines (peak at {vertex:.2f})" if a < 0
+                     else f"falls, then rises (lowest at {vertex:.2f})")
+        else:  # the vertex lies outside the observed difficulties: monotone over them
+            rising = (vertex >= max(xs)) == (a < 0)
+            shape = f"{'rising' if rising else 'falling'} throughout ({kind}, vertex at {vertex:.2f})"
         out.append(f"| {results['env']} | {results.get('train_silence', 0)} | {results['configurations']} "
                    f"({results.get('configurations_without_expert_length', 0)}; --configuration {results.get('configuration', 'label')}) "
                    f"| {a:+.2f} x^2 {b:+.2f} x {c:+.2f} | {shape} | {minutes(info['wall'])}, {info['rss']} |")
