@@ -9,8 +9,9 @@ A configuration is the environment's label of an episode (``--configuration labe
 Messenger's and ALFWorld's descriptions name one game each), or each evaluation game, the same
 episode seed across the runs (``--configuration game``; MetaWorld, whose one task text would make a
 single configuration). MetaWorld is evaluated here with its clean expert run at each reset, for the
-expert path length the efficiency needs (``EXPERT_LENGTH_ENV_KWARGS``; an evaluation of its own). The paper's quadratic fit needs at least 3 configurations: with fewer the
-command fails and says why, rather than write a table without a fit.
+expert path length the efficiency needs (``EXPERT_LENGTH_ENV_KWARGS``; an evaluation of its own).
+The paper's quadratic fit needs at least 3 configurations: with fewer the command fails and says
+why, rather than write a table without a fit.
 
     python -m experiments.difficulty --env homegrid
     python -m experiments.difficulty --env metaworld --configuration game

@@ -77,7 +77,8 @@ def options_table() -> list[str]:
     (the rq1 folder of the same environment and train silence)."""
     out = ["| environment | train silence | training option | pool H+F, own split | pool H+F, new voice "
            "| robustness fraction | wall, peak RSS |", "|---" * 7 + "|"]
-    runs = [(f, "paper default (clean sentences)") for f in sorted(HERE.glob("rq1-*/results.json"))]
+    default = "paper default (clean sentences)"
+    runs = [(f, default) for f in sorted(HERE.glob("rq1-*/results.json"))]
     runs += [(f, None) for f in sorted(HERE.glob("voice-*/results.json"))]
     rows = []
     for folder, label in runs:
@@ -91,10 +92,11 @@ def options_table() -> list[str]:
                 ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles"))) if on)
         fraction = "undefined" if rob["fraction"] is None else f"{rob['fraction']:.2f}"
         own, voice = rob["success_own"], rob["success_voice"]
-        rows.append((results["env"], results.get("train_silence", 0), label != "paper default (clean sentences)",
-                     f"| {results['env']} | {results.get('train_silence', 0)} | {label} | {own['mean']:.2f} ± {own['ci95']:.2f} "
+        silence = results.get("train_silence", 0)
+        rows.append((results["env"], silence, label != default,
+                     f"| {results['env']} | {silence} | {label} | {own['mean']:.2f} ± {own['ci95']:.2f} "
                      f"| {voice['mean']:.2f} ± {voice['ci95']:.2f} | {fraction} | {minutes(info['wall'])}, {info['rss']} |"))
-    return out + [r[-1] for r in sorted(rows, key=lambda r: r[:3])]
+    return out + [r[-1] for r in sorted(rows, key=lambda r: r[:3])]  # per environment and silence, the default first
 
 
 def difficulty_table() -> list[str]:
