@@ -44,6 +44,8 @@ def rq1_table() -> list[str]:
         results, info = load(folder.parent.name)
         # under --voice-pool each setting has a row per wording: this table is the own test split's
         rows = {r["setting"]: r for r in results["rows"] if r.get("wording", "own split") == "own split"}
+        if set(rows) != set(ORDER["rq1"]):  # a run of some settings only (a new-voice row): the voice table has it
+            continue
         runs = f"{rows['none']['runs']} x {rows['none']['episodes_per_run']}"
         best = max(rows.values(), key=lambda r: r["success_mean"])["setting"]
         cells = [("" if s not in rows else f"**{cell(rows[s])}**" if s == best else cell(rows[s])) for s in ORDER["rq1"]]
@@ -53,22 +55,33 @@ def rq1_table() -> list[str]:
     return out
 
 
+def training_options(results: dict) -> str:
+    """The new-voice training options a run used, as its command line names them ("" if none)."""
+    return ", ".join(name for name, on in (
+        (f"--word-noise {results.get('word_noise')}", results.get("word_noise")),
+        ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles"))) if on)
+
+
 def voice_table() -> list[str]:
-    """Per rq1 folder run with --voice-pool: pool H+F and no language under the pool's own test
-    split and under the new voice, and pool H+F's robustness fraction."""
+    """Per rq1 (or voice-*) folder run with --voice-pool and no training option: pool H+F and no
+    language under the pool's own test split and under the new voice, and pool H+F's robustness
+    fraction."""
     out = ["| environment | train silence | no language, own / new voice | pool H+F, own / new voice "
            "| gain over none, own / new voice | robustness fraction |", "|---" * 6 + "|"]
-    for folder in sorted(HERE.glob("rq1-*/results.json")):
+    rows = []
+    for folder in sorted(HERE.glob("rq1-*/results.json")) + sorted(HERE.glob("voice-*/results.json")):
         results, _ = load(folder.parent.name)
         rob = results.get("robustness")
-        if not rob or "pool_hf" not in rob:
+        if not rob or "pool_hf" not in rob or training_options(results):
             continue
         none, pool = rob["none"], rob["pool_hf"]
         pair = lambda a, b: f"{a['mean']:.2f} ± {a['ci95']:.2f} / {b['mean']:.2f} ± {b['ci95']:.2f}"
         fraction = "undefined (no gain on the own split)" if pool["fraction"] is None else f"{pool['fraction']:.2f}"
-        out.append(f"| {results['env']} | {results.get('train_silence', 0)} | {pair(none['success_own'], none['success_voice'])} | "
-                   f"{pair(pool['success_own'], pool['success_voice'])} | {pair(pool['gain_own'], pool['gain_voice'])} | {fraction} |")
-    return out
+        silence = results.get("train_silence", 0)
+        rows.append(((results["env"], silence),
+                     f"| {results['env']} | {silence} | {pair(none['success_own'], none['success_voice'])} | "
+                     f"{pair(pool['success_own'], pool['success_voice'])} | {pair(pool['gain_own'], pool['gain_voice'])} | {fraction} |"))
+    return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
 
 
 def options_table() -> list[str]:
@@ -87,9 +100,7 @@ def options_table() -> list[str]:
         if rob is None or results.get("pad_language", "masked") != "masked":
             continue
         if label is None:
-            label = ", ".join(name for name, on in (
-                (f"--word-noise {results.get('word_noise')}", results.get("word_noise")),
-                ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles"))) if on)
+            label = training_options(results) or default
         fraction = "undefined" if rob["fraction"] is None else f"{rob['fraction']:.2f}"
         own, voice = rob["success_own"], rob["success_voice"]
         silence = results.get("train_silence", 0)
