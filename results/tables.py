@@ -168,8 +168,28 @@ def rq2_table(metric: str = "success") -> list[str]:
     return out
 
 
+def aligned_table() -> list[str]:
+    """One row per aligned folder: each setting's success evaluated (and, for RQ2, adapted) with its
+    own training language, then with the online teacher, "aligned / online"."""
+    columns = ("none", "template_h", "template_f", "template_hf", "pool_h", "pool_f", "pool_hf")  # RQ1's and RQ2's
+    out = ["| environment | rq | train silence | runs x episodes | " + " | ".join(LABELS[s] for s in columns)
+           + " | wall, peak RSS |", "|---" * (len(columns) + 5) + "|"]
+    for folder in sorted(HERE.glob("aligned-*/results.json")):
+        results, info = load(folder.parent.name)
+        rows = {(r["setting"], r["evaluation"]): r for r in results["rows"]}
+        settings = dict.fromkeys(s for s, _ in rows)
+        online = next(e for _, e in rows if e != "aligned")
+        cells = [f"{rows[s, 'aligned']['success_mean']:.2f} / {rows[s, online]['success_mean']:.2f}" if s in settings else ""
+                 for s in columns]
+        first = next(iter(rows.values()))
+        rq = f"{results['rq']}" + (f" ({results['shots']} shots)" if results.get("shots") else "")
+        out.append(f"| {results['env']} | {rq} | {results.get('train_silence', 0)} | {first['runs']} x {first['episodes_per_run']} | "
+                   + " | ".join(cells) + f" | {minutes(info['wall'])}, {info['rss']} |")
+    return out
+
+
 def main(argv=None) -> None:
-    which = (argv or sys.argv[1:]) or ["rq1", "voice", "options", "rq2", "frequency", "corrupted", "difficulty"]
+    which = (argv or sys.argv[1:]) or ["rq1", "voice", "options", "rq2", "frequency", "corrupted", "aligned", "difficulty"]
     if "rq1" in which:
         print("\n".join(rq1_table()), end="\n\n")
     if "voice" in which:
@@ -183,6 +203,8 @@ def main(argv=None) -> None:
         print("\n".join(line_table("frequency", "p")), end="\n\n")
     if "corrupted" in which:
         print("\n".join(line_table("corrupted", "condition")), end="\n\n")
+    if "aligned" in which:
+        print("\n".join(aligned_table()), end="\n\n")
     if "difficulty" in which:
         print("\n".join(difficulty_table()), end="\n\n")
 
