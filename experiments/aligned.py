@@ -52,7 +52,7 @@ def run(argv=None) -> dict:
             for kind, ev in (("aligned adapt & eval", evaluation), (args.teacher, online)):
                 results.add({"setting": setting, "evaluation": kind}, ev)
     meta = {"env": args.env, "preset": args.preset, "rq": args.rq, "seeds": list(ctx.seeds),
-            "eval_episodes": ctx.eval_episodes, "teacher": args.teacher}
+            "eval_episodes": ctx.eval_episodes, "teacher": args.teacher, **({"shots": args.shots} if args.rq == 2 else {})}
     return results.write(meta, bar_figure(results.rows, lambda r: f"{LABELS[r['setting']]}\n({r['evaluation']})",
                                           "success", f"{args.env} RQ{args.rq}: aligned vs online evaluation"))
 

@@ -174,18 +174,24 @@ def aligned_table() -> list[str]:
     columns = ("none", "template_h", "template_f", "template_hf", "pool_h", "pool_f", "pool_hf")  # RQ1's and RQ2's
     out = ["| environment | rq | train silence | runs x episodes | " + " | ".join(LABELS[s] for s in columns)
            + " | wall, peak RSS |", "|---" * (len(columns) + 5) + "|"]
+    rows_out = []
     for folder in sorted(HERE.glob("aligned-*/results.json")):
         results, info = load(folder.parent.name)
         rows = {(r["setting"], r["evaluation"]): r for r in results["rows"]}
         settings = dict.fromkeys(s for s, _ in rows)
-        online = next(e for _, e in rows if e != "aligned")
-        cells = [f"{rows[s, 'aligned']['success_mean']:.2f} / {rows[s, online]['success_mean']:.2f}" if s in settings else ""
+        aligned = next(e for _, e in rows if e.startswith("aligned"))  # RQ2's is "aligned adapt & eval"
+        online = next(e for _, e in rows if not e.startswith("aligned"))
+        cells = [f"{rows[s, aligned]['success_mean']:.2f} / {rows[s, online]['success_mean']:.2f}" if s in settings else ""
                  for s in columns]
         first = next(iter(rows.values()))
-        rq = f"{results['rq']}" + (f" ({results['shots']} shots)" if results.get("shots") else "")
-        out.append(f"| {results['env']} | {rq} | {results.get('train_silence', 0)} | {first['runs']} x {first['episodes_per_run']} | "
-                   + " | ".join(cells) + f" | {minutes(info['wall'])}, {info['rss']} |")
-    return out
+        # results written before aligned recorded its shots: the command line has them
+        shots = results.get("shots") or next((int(x) for flag, x in zip(info["command"].split(), info["command"].split()[1:])
+                                               if flag == "--shots"), None)
+        rq = f"{results['rq']}" + (f" ({shots} shots)" if results["rq"] == 2 else "")
+        rows_out.append(((results["env"], results["rq"], results.get("train_silence", 0)),
+                         f"| {results['env']} | {rq} | {results.get('train_silence', 0)} | {first['runs']} x {first['episodes_per_run']} | "
+                         + " | ".join(cells) + f" | {minutes(info['wall'])}, {info['rss']} |"))
+    return out + [r for _, r in sorted(rows_out, key=lambda r: r[0])]
 
 
 def main(argv=None) -> None:

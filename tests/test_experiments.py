@@ -104,6 +104,14 @@ def test_rq2_lines_over_shots(tmp_path):
     assert sorted((r["setting"], r["shots"]) for r in out["rows"]) == [("none", 3), ("none", 5), ("pool_hf", 3), ("pool_hf", 5)]
 
 
+def test_aligned_rq2_adapts_with_each_language_and_records_the_shots(tmp_path):
+    out = aligned.run(["--env", "toy", "--run-dir", str(tmp_path), "--rq", "2", "--shots", "3", *FAST])
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert (saved["rq"], saved["shots"]) == (2, 3)
+    assert [(r["setting"], r["evaluation"]) for r in out["rows"]] == [
+        (s, kind) for s in common.RQ2_SETTINGS for kind in ("aligned adapt & eval", "simulated-human")]
+
+
 def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     run_dir, _ = toy_run
     before = set((run_dir / "agents").iterdir())
