@@ -13,6 +13,12 @@ if os.environ.get("PYTEST_XDIST_WORKER") and os.path.basename(os.environ["LTDT_C
     os.environ["LTDT_CACHE_DIR"] = tempfile.mkdtemp(prefix=f"ltdt-test-cache-{os.environ['PYTEST_XDIST_WORKER']}-")
 # XLA compilations are shared between the tests' processes (the SIGKILL test starts several).
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "ltdt-test-xla-cache"))
+# Tests check behaviour, not speed: without XLA's backend optimisation a fresh machine compiles the
+# suite's programs in about half the time (tests/test_train.py with an empty cache, one core:
+# 169 s -> 76 s). The test processes started by tests inherit it.
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = (os.environ.get("XLA_FLAGS", "") +
+                               " --xla_backend_optimization_level=0 --xla_llvm_disable_expensive_passes=true").strip()
 
 from pathlib import Path
 
