@@ -5,6 +5,7 @@ N trajectories of the unseen task worded with pool H+F (as the paper does for ev
 evaluates them on the unseen task with the online teacher.
 
     python -m experiments.rq2 --env messenger --shots 5 10 20
+    python -m experiments.rq2 --env metaworld --shots 0      # the pre-trained agents, not adapted
 """
 from __future__ import annotations
 
@@ -15,13 +16,13 @@ from experiments.common import (ADAPT_SEED_OFFSET, RQ2_SETTINGS, Context, Result
 def parse(argv=None):
     p = base_parser(__doc__.splitlines()[0])
     add_teacher_args(p)
-    p.add_argument("--shots", type=int, nargs="+", default=[5, 10, 20], help="adaptation trajectories (several allowed)")
+    p.add_argument("--shots", type=int, nargs="+", default=[5, 10, 20], help="adaptation trajectories (several allowed; 0: the pre-trained agent, not adapted)")
     p.add_argument("--settings", nargs="+", default=list(RQ2_SETTINGS), help="pre-training language settings")
     p.add_argument("--adapt-setting", default="pool_hf", help="language of the adaptation data (paper: pool_hf)")
     args = p.parse_args(argv)
     check_common(args)
-    if any(n < 1 for n in args.shots):
-        raise UsageError(f"--shots must be positive, got {args.shots}")
+    if any(n < 0 for n in args.shots):
+        raise UsageError(f"--shots must be 0 (no adaptation) or more, got {args.shots}")
     from envs.language import SETTINGS
 
     bad = [s for s in args.settings + [args.adapt_setting] if s not in SETTINGS]
@@ -38,6 +39,9 @@ def adapted_agents(ctx: Context, settings, shots, adapt_setting=None):
     for setting in settings:
         base = ctx.agent(f"rq2-pretrain-{setting}", pretrain[setting])
         for n in shots:
+            if n == 0:  # the baseline of adaptation: the pre-trained agent on the unseen task
+                out[(setting, 0)] = base
+                continue
             language = adapt_setting or setting
             adapt = ctx.datasets("rq2_adapt", n, [language], seed_offset=ADAPT_SEED_OFFSET)[language]
             out[(setting, n)] = ctx.agent(f"rq2-{setting}-adapt{n}-{language}", adapt, init_from=base, adapt=True)

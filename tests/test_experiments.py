@@ -99,9 +99,15 @@ def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
 
 
 def test_rq2_lines_over_shots(tmp_path):
-    out = rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "3", "5", "--settings", "none", "pool_hf", *FAST])
+    out = rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "0", "3", "5", "--settings", "none", "pool_hf", *FAST])
     assert_outputs(tmp_path)
-    assert sorted((r["setting"], r["shots"]) for r in out["rows"]) == [("none", 3), ("none", 5), ("pool_hf", 3), ("pool_hf", 5)]
+    assert sorted((r["setting"], r["shots"]) for r in out["rows"]) == [
+        (s, n) for s in ("none", "pool_hf") for n in (0, 3, 5)]
+    # 0 shots is the pre-trained agent itself, evaluated on the unseen task: nothing adapted for it
+    assert sorted(d.name.rsplit("-", 1)[0] for d in (tmp_path / "agents").iterdir()) == sorted(
+        [f"rq2-pretrain-{s}" for s in ("none", "pool_hf")] + [f"rq2-{s}-adapt{n}-pool_hf" for s in ("none", "pool_hf") for n in (3, 5)])
+    evaluated = {json.loads(f.read_text())["agent"] for f in (tmp_path / "eval").glob("*.json")}
+    assert {"rq2-pretrain-none", "rq2-pretrain-pool_hf"} <= {a.rsplit("-", 1)[0] for a in evaluated}
 
 
 def test_aligned_rq2_adapts_with_each_language_and_records_the_shots(tmp_path):
@@ -171,5 +177,5 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys, argv, message):
 
 def test_rq2_refuses_bad_shots(tmp_path, capsys):
     with pytest.raises(SystemExit):
-        rq2.main(["--env", "toy", "--shots", "0", "--run-dir", str(tmp_path / "x")])
-    assert "--shots must be positive" in capsys.readouterr().err
+        rq2.main(["--env", "toy", "--shots", "-1", "--run-dir", str(tmp_path / "x")])
+    assert "--shots must be 0 (no adaptation) or more" in capsys.readouterr().err
