@@ -149,22 +149,27 @@ def line_table(command: str, x_key: str) -> list[str]:
 
 
 def rq2_table(metric: str = "success") -> list[str]:
-    """One row per rq2 folder and pre-training setting: ``metric`` on the unseen task after each
-    number of adaptation trajectories."""
-    out = []
+    """One row per environment, train silence and pre-training setting: ``metric`` on the unseen
+    task after each number of adaptation trajectories, from every rq2 folder of that environment
+    and silence (``rq2-metaworld-0shot``, the pre-trained agents before adaptation, joins
+    ``rq2-metaworld``); the cost column lists each folder's command once."""
+    groups: dict[tuple, dict] = {}
     for folder in sorted(HERE.glob("rq2-*/results.json")):
         results, info = load(folder.parent.name)
-        shots = sorted({r["shots"] for r in results["rows"]})
-        if not out:
-            out += ["| environment | train silence | pre-training language | runs x episodes | "
-                    + " | ".join(f"{n} shots" for n in shots) + " | wall, peak RSS |", "|---" * (len(shots) + 5) + "|"]
-        for i, setting in enumerate(dict.fromkeys(r["setting"] for r in results["rows"])):
-            rows = {r["shots"]: r for r in results["rows"] if r["setting"] == setting}
-            first = rows[shots[0]]
-            cost = f"{minutes(info['wall'])}, {info['rss']}" if i == 0 else ""  # one command per folder
-            out.append(f"| {results['env']} | {results.get('train_silence', 0)} | {LABELS[setting]} | "
-                       f"{first['runs']} x {first['episodes_per_run']} | " + " | ".join(cell(rows[n], metric) for n in shots)
-                       + f" | {cost} |")
+        group = groups.setdefault((results["env"], results.get("train_silence", 0)), {"rows": {}, "costs": []})
+        for r in results["rows"]:
+            group["rows"].setdefault(r["setting"], {})[r["shots"]] = r
+        shots_here = "/".join(str(n) for n in results["shots"])
+        group["costs"].append(f"{shots_here} shots: {minutes(info['wall'])}, {info['rss']}")
+    shots = sorted({n for g in groups.values() for rows in g["rows"].values() for n in rows})
+    out = ["| environment | train silence | pre-training language | runs x episodes | "
+           + " | ".join(f"{n} shots" for n in shots) + " | wall, peak RSS |", "|---" * (len(shots) + 5) + "|"]
+    for (env, silence), group in sorted(groups.items()):
+        for i, (setting, rows) in enumerate(group["rows"].items()):
+            first = next(iter(rows.values()))
+            cost = "; ".join(group["costs"]) if i == 0 else ""
+            out.append(f"| {env} | {silence} | {LABELS[setting]} | {first['runs']} x {first['episodes_per_run']} | "
+                       + " | ".join(cell(rows[n], metric) if n in rows else "" for n in shots) + f" | {cost} |")
     return out
 
 
