@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from experiments.common import (LABELS, RQ1_SETTINGS, RQ2_SETTINGS, Context, Results, UsageError,
                                 add_teacher_args, bar_figure, base_parser, check_common, main_guard)
-from experiments.rq2 import adapted_agents
+from experiments.rq2 import adapted_agents, check_shots
 
 
 def parse(argv=None):
@@ -20,6 +20,7 @@ def parse(argv=None):
     check_common(args)
     if args.rq not in (1, 2):
         raise UsageError(f"--rq must be 1 or 2, got {args.rq}")
+    check_shots([args.shots])
     return args
 
 

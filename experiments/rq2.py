@@ -21,14 +21,19 @@ def parse(argv=None):
     p.add_argument("--adapt-setting", default="pool_hf", help="language of the adaptation data (paper: pool_hf)")
     args = p.parse_args(argv)
     check_common(args)
-    if any(n < 0 for n in args.shots):
-        raise UsageError(f"--shots must be 0 (no adaptation) or more, got {args.shots}")
+    check_shots(args.shots)
     from envs.language import SETTINGS
 
     bad = [s for s in args.settings + [args.adapt_setting] if s not in SETTINGS]
     if bad:
         raise UsageError(f"unknown language setting(s) {bad}; choose from {', '.join(SETTINGS)}")
     return args
+
+
+def check_shots(shots) -> None:
+    """--shots of rq2 and aligned: adaptation trajectories, 0 meaning the pre-trained agent."""
+    if any(n < 0 for n in shots):
+        raise UsageError(f"--shots must be 0 (no adaptation) or more, got {shots}")
 
 
 def adapted_agents(ctx: Context, settings, shots, adapt_setting=None):

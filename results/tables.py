@@ -183,11 +183,10 @@ def aligned_table() -> list[str]:
     for folder in sorted(HERE.glob("aligned-*/results.json")):
         results, info = load(folder.parent.name)
         rows = {(r["setting"], r["evaluation"]): r for r in results["rows"]}
-        settings = dict.fromkeys(s for s, _ in rows)
         aligned = next(e for _, e in rows if e.startswith("aligned"))  # RQ2's is "aligned adapt & eval"
         online = next(e for _, e in rows if not e.startswith("aligned"))
-        cells = [f"{rows[s, aligned]['success_mean']:.2f} / {rows[s, online]['success_mean']:.2f}" if s in settings else ""
-                 for s in columns]
+        cells = [f"{rows[s, aligned]['success_mean']:.2f} / {rows[s, online]['success_mean']:.2f}" if (s, aligned) in rows
+                 else "" for s in columns]
         first = next(iter(rows.values()))
         # results written before aligned recorded its shots: the command line has them
         shots = results.get("shots") or next((int(x) for flag, x in zip(info["command"].split(), info["command"].split()[1:])

@@ -175,7 +175,9 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys, argv, message):
     assert not (tmp_path / "never").exists()
 
 
-def test_rq2_refuses_bad_shots(tmp_path, capsys):
+@pytest.mark.parametrize("command, argv", [(rq2, ["--shots", "-1"]), (aligned, ["--rq", "2", "--shots", "-1"])])
+def test_rq2_and_aligned_refuse_bad_shots_before_any_work(tmp_path, capsys, command, argv):
     with pytest.raises(SystemExit):
-        rq2.main(["--env", "toy", "--shots", "-1", "--run-dir", str(tmp_path / "x")])
+        command.main(["--env", "toy", *argv, "--run-dir", str(tmp_path / "x")])
     assert "--shots must be 0 (no adaptation) or more" in capsys.readouterr().err
+    assert not (tmp_path / "x").exists()

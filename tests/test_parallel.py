@@ -63,9 +63,15 @@ SCRIPT = textwrap.dedent("""
 """)
 
 
+def host_devices_env(count: int, **extra: str) -> dict:
+    """The environment of a test subprocess with ``count`` CPU devices, keeping the tests' XLA flags."""
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count={count}".strip()
+    return dict(os.environ, XLA_FLAGS=flags, JAX_PLATFORMS="cpu", **extra)
+
+
 def run_on_four_devices(*cases: str) -> dict:
     """Run SCRIPT for cases "mode-num_seeds" on 4 host devices; its results by case."""
-    env = dict(os.environ, XLA_FLAGS=os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = host_devices_env(4)
     proc = subprocess.run([sys.executable, "-c", SCRIPT, *cases], cwd=ROOT, env=env, capture_output=True,
                           text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
@@ -140,7 +146,7 @@ def _free_port() -> int:
 def test_two_processes_train_like_one_device():
     """The README's multi-host launch, on one machine: 2 processes x 2 CPU devices each."""
     port = _free_port()
-    env = dict(os.environ, XLA_FLAGS=os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu")
+    env = host_devices_env(2)
     cmd = [sys.executable, "-m", "ltdt_jax.parallel", "--parallel", "auto", "--seeds", "2", "--steps", "3",
            "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2"]
     procs = [subprocess.Popen(cmd + ["--process-id", str(i)], cwd=ROOT, env=env, stdout=subprocess.PIPE,
@@ -183,7 +189,7 @@ TRAIN_SCRIPT = textwrap.dedent("""
 def test_train_over_a_device_mesh_resumes_and_equals_one_device(tmp_path):
     """``train(..., parallel=...)`` (the experiments' --parallel): 4 seeds and the batch over 4
     devices, interrupted after one chunk and resumed, end where the one-device run ends."""
-    env = dict(os.environ, XLA_FLAGS=os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
+    env = host_devices_env(4)
     proc = subprocess.run([sys.executable, "-c", TRAIN_SCRIPT, str(tmp_path)], cwd=ROOT, env=env,
                           capture_output=True, text=True, timeout=900)
     assert proc.returncode == 0, proc.stderr[-4000:]
@@ -209,7 +215,7 @@ def test_experiment_multi_process_flags_are_checked_before_any_work(argv, messag
 def test_an_experiment_runs_over_two_processes(tmp_path):
     """The README's multi-host rq1 launch on one machine: 2 processes x 2 CPU devices, one run dir."""
     port = _free_port()
-    env = dict(os.environ, XLA_FLAGS=os.environ["XLA_FLAGS"] + " --xla_force_host_platform_device_count=2", JAX_PLATFORMS="cpu", HF_HUB_OFFLINE="1")
+    env = host_devices_env(2, HF_HUB_OFFLINE="1")
     cmd = [sys.executable, "-m", "experiments.rq1", "--env", "toy", "--trajectories", "40", "--train-steps", "40",
            "--eval-episodes", "2", "--seeds", "0", "1", "--parallel", "auto", "--run-dir", str(tmp_path / "run"),
            "--coordinator", f"127.0.0.1:{port}", "--num-processes", "2", "--no-progress"]
