@@ -5,6 +5,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 
 # Tiny train chunks in a fresh process, the cache set up as an experiment command does
@@ -46,6 +48,7 @@ def run_chunk(tmp_path, cache: str, run: str, cache_dir: Path) -> dict:
     return dict(line.split(" ", 1) for line in out.stdout.splitlines() if line.split(" ", 1)[0] in ("folder", "hits", "empty_when_off"))
 
 
+@pytest.mark.slow  # two fresh processes, each importing jax and compiling (42 s of a loaded default run)
 def test_second_process_hits_the_compile_cache_and_no_cache_writes_none(tmp_path):
     cache_dir = tmp_path / "caches"
     first = run_chunk(tmp_path, "off-then-on", "first", cache_dir)

@@ -74,6 +74,7 @@ def test_finished_work_is_skipped_on_rerun(toy_run, monkeypatch):
     assert calls == []
 
 
+@pytest.mark.slow  # a sweep of rq1 runs (12 s); resuming one run is in test_reliability.py, the default run
 def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     import ltdt_jax.train
 
@@ -110,6 +111,7 @@ def test_rq2_lines_over_shots(tmp_path):
     assert {"rq2-pretrain-none", "rq2-pretrain-pool_hf"} <= {a.rsplit("-", 1)[0] for a in evaluated}
 
 
+@pytest.mark.slow  # eight trainings (31 s); rq2's adaptation runs end to end above, aligned rq1 below
 def test_aligned_rq2_adapts_with_each_language_and_records_the_shots(tmp_path):
     out = aligned.run(["--env", "toy", "--run-dir", str(tmp_path), "--rq", "2", "--shots", "3", *FAST])
     saved = json.loads((tmp_path / "results.json").read_text())

@@ -151,6 +151,7 @@ def test_summary_statistics_of_correct_answers():
     assert s["correct_binomial_se"] == pytest.approx(100 * np.sqrt(0.625 * 0.375 / 8))
 
 
+@pytest.mark.slow  # the whole command twice (18 s); its probes and chunks are checked above in the default run
 def test_smoke_run_writes_every_output_and_resumes(tmp_path):
     """The whole command on its smallest setting; a second run reuses every stage."""
     argv = ["--preset", "smoke", "--trajectories", "8", "--train-steps", "5", "--seeds", "0", "--runs", "3",

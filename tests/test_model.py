@@ -150,7 +150,7 @@ def test_tiles_encoder_renders_the_atlas():
 
 def test_homegrid_preset_size_is_near_the_paper_checkpoint():
     cfg, _ = make_configs("homegrid", state_shape=(3, 3), action_heads=(10,), lang_dim=384, max_timestep=100)
-    params = M.init_params(jax.random.key(0), cfg)
+    params = jax.eval_shape(lambda key: M.init_params(key, cfg), jax.random.key(0))  # shapes only, no compute
     megabytes = M.count_params(params) * 4 / 1e6
     assert 10.0 < megabytes < 14.0  # paper: 12.191 MB
 

@@ -186,6 +186,7 @@ TRAIN_SCRIPT = textwrap.dedent("""
 """)
 
 
+@pytest.mark.slow  # a fresh 4-device process (32 s); the sharded step itself is checked above in the default run
 def test_train_over_a_device_mesh_resumes_and_equals_one_device(tmp_path):
     """``train(..., parallel=...)`` (the experiments' --parallel): 4 seeds and the batch over 4
     devices, interrupted after one chunk and resumed, end where the one-device run ends."""

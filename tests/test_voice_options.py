@@ -299,6 +299,7 @@ def test_robustness_fraction_per_seed_and_from_the_means():
 FAST = ["--no-progress", "--train-steps", "30", "--eval-episodes", "4", "--trajectories", "30", "--seeds", "0"]
 
 
+@pytest.mark.slow  # four rq1 runs (28 s); the options, --eval-pool and the robustness measure are checked above by default
 def test_rq1_voice_pool_and_options_reuse_what_they_can(tmp_path, monkeypatch):
     import ltdt_jax.evaluate
     import ltdt_jax.train
