@@ -18,6 +18,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from ltdt_jax.config import ModelConfig, TrainConfig, model_config_from_dict, to_dict, train_config_from_dict
+from ltdt_jax.data import stored_std
 from ltdt_jax.errors import CheckpointError
 
 
@@ -143,6 +144,10 @@ def load_agent(checkpoint_dir: str | os.PathLike, step: int | None = None):
         ckpt.close()
     params = jax.device_get(state["params"])
     check_finite(params, meta, ckpt.step_dir(step))
+    if "std" in stats:  # an older checkpoint's constant features (data.stored_std); the weights are the same
+        std = stored_std(stats["std"])
+        if not np.array_equal(std, stats["std"]):
+            stats, meta = dict(stats, std=std), dict(meta, constant_std_read_as_one=True)
     return model_cfg, train_cfg, params, stats, meta
 
 

@@ -130,10 +130,29 @@ def returns_to_go(rewards: np.ndarray, valid: np.ndarray, scale: float) -> np.nd
     return (np.flip(np.cumsum(np.flip(r, 1), 1), 1) / scale).astype(np.float32)
 
 
+# A feature whose std is below this is constant in the data: it gets std 1, not its own. Dividing
+# by a near-zero std would turn any change the data never showed into a huge input: MetaWorld's
+# peg height is 0.1 in every assembly state and 0.11 on the hammer task, so the assembly agents
+# saw (0.11 - 0.1) / 1e-6 = 10,000 there (RQ2 without adaptation).
+CONSTANT_STD = 1e-6
+
+
+def safe_std(std: np.ndarray) -> np.ndarray:
+    """``std + 1e-6``, and 1 where a feature is constant (std below ``CONSTANT_STD``)."""
+    return np.where(std < CONSTANT_STD, 1.0, std + 1e-6)
+
+
+def stored_std(std: np.ndarray) -> np.ndarray:
+    """A std as the model reads it: 1 where a feature was constant. Datasets and checkpoints written
+    before ``safe_std`` hold ``0 + 1e-6`` there."""
+    std = np.asarray(std, np.float32)
+    return np.where(std <= 2 * CONSTANT_STD, np.float32(1.0), std)
+
+
 def vector_state_stats(states: np.ndarray, valid: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per-feature mean and std over real steps (std + 1e-6, so constant features are safe)."""
+    """Per-feature mean and std over real steps (``safe_std``: constant features get std 1)."""
     x = states[valid].astype(np.float64)
-    return x.mean(0).astype(np.float32), (x.std(0) + 1e-6).astype(np.float32)
+    return x.mean(0).astype(np.float32), safe_std(x.std(0)).astype(np.float32)
 
 
 def tile_image_stats(tile_ids: np.ndarray, valid: np.ndarray, atlas: np.ndarray):
@@ -153,7 +172,7 @@ def tile_image_stats(tile_ids: np.ndarray, valid: np.ndarray, atlas: np.ndarray)
             freq = np.bincount(ids[:, v, w].astype(np.int64), minlength=num_tiles) / len(ids)
             mean[v, :, w] = np.einsum("t,tpqc->pqc", freq, a)
             second[v, :, w] = np.einsum("t,tpqc->pqc", freq, a**2)
-    std = np.sqrt(np.maximum(second - mean**2, 0)) + 1e-6
+    std = safe_std(np.sqrt(np.maximum(second - mean**2, 0)))
     shape = (V * P, W * P, a.shape[-1])
     return mean.reshape(shape).astype(np.float32), std.reshape(shape).astype(np.float32)
 
@@ -296,9 +315,9 @@ def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None) -> Mapping[str
     """The ``stats`` the model reads: state mean/std, or, for tile views rendered through a
     sprite ``atlas``, the per-pixel image statistics and the atlas itself."""
     if atlas is None:
-        stats = {"mean": dataset.state_mean, "std": dataset.state_std}
+        stats = {"mean": dataset.state_mean, "std": stored_std(dataset.state_std)}
     elif dataset.image_mean is not None:
-        stats = {"mean": dataset.image_mean, "std": dataset.image_std, "atlas": atlas}
+        stats = {"mean": dataset.image_mean, "std": stored_std(dataset.image_std), "atlas": atlas}
     else:
         mean, std = tile_image_stats(dataset.states, dataset.valid, atlas)
         stats = {"mean": mean, "std": std, "atlas": atlas}

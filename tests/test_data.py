@@ -7,7 +7,7 @@ import pytest
 from conftest import random_dataset
 from ltdt_jax.config import ModelConfig
 from ltdt_jax.data import (DatasetError, check_compatible, load_dataset, returns_to_go,
-                           tile_image_stats, write_dataset)
+                           tile_image_stats, vector_state_stats, write_dataset)
 
 
 def test_round_trip(tmp_path, dataset):
@@ -55,6 +55,23 @@ def test_tile_image_stats_equal_stats_of_rendered_images():
     images = atlas[ids[valid]].transpose(0, 1, 3, 2, 4, 5).reshape(-1, 8, 8, 3).astype(np.float64)
     np.testing.assert_allclose(mean, images.mean(0), rtol=1e-5)
     np.testing.assert_allclose(std, images.std(0) + 1e-6, rtol=1e-4, atol=1e-4)
+
+
+def test_a_constant_feature_gets_std_one_so_a_change_stays_small():
+    """MetaWorld's peg height is 0.1 in every assembly state and 0.11 on the hammer task: with the
+    old std + 1e-6 the assembly agents read it there as 10,000."""
+    rng = np.random.default_rng(0)
+    states = np.concatenate([rng.normal(size=(2, 5, 2)), np.full((2, 5, 1), 0.1)], -1).astype(np.float32)
+    valid = np.ones((2, 5), bool)
+    mean, std = vector_state_stats(states, valid)
+    assert std[2] == 1.0 and mean[2] == pytest.approx(0.1)
+    np.testing.assert_allclose(std[:2], states[valid][:, :2].std(0) + 1e-6, rtol=1e-5)
+    assert abs((0.11 - mean[2]) / std[2]) < 0.02
+    # the same for a pixel that one tile-id cell never changes (every sprite has it)
+    atlas = rng.integers(0, 255, (3, 2, 2, 3)).astype(np.uint8)
+    atlas[:, 0, 0, 0] = 7
+    _, image_std = tile_image_stats(rng.integers(0, 3, (2, 5, 1, 1)), valid, atlas)
+    assert image_std[0, 0, 0] == 1.0 and (image_std.ravel()[1:] > 1).all()
 
 
 def _corrupt(path, how):

@@ -205,6 +205,22 @@ def test_a_damaged_evaluation_file_is_named_and_computed_again(finished_run, tmp
     assert rows_of(moved) == rows_of(finished_run)
 
 
+def test_an_evaluation_cached_before_the_constant_std_rule_is_not_reused(finished_run, tmp_path, record_work,
+                                                                          monkeypatch):
+    """An older checkpoint whose constant feature loads with std 1 (data.stored_std) is evaluated
+    again: its cached evaluations divided that feature by 1e-6."""
+    import ltdt_jax.checkpoint
+    from experiments import rq1
+
+    moved = copy_run(finished_run, tmp_path)
+    real = ltdt_jax.checkpoint.load_agent
+    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda *a, **k: (
+        lambda out: (*out[:4], dict(out[4], constant_std_read_as_one=True)) if "pool_hf" in str(a[0]) else out)(
+        real(*a, **k)))
+    rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
+    assert record_work == [("evaluate",)]  # pool H+F's only; no language's cached evaluation is reused
+
+
 def test_a_damaged_dataset_is_refused_in_one_line_naming_the_file(finished_run, tmp_path, capsys):
     from experiments import rq1
 

@@ -135,6 +135,26 @@ def test_checkpoint_holds_everything_evaluation_needs(tmp_path, dataset):
     assert ckpt.manager.all_steps() == [10, 20]
 
 
+def test_a_constant_feature_trains_and_loads_with_std_one_and_the_same_weights(tmp_path, dataset, monkeypatch):
+    """A dataset written before data.safe_std holds std 1e-6 for a constant feature: training reads
+    it as 1, and a checkpoint that still holds 1e-6 loads as 1, marked, with the same weights."""
+    from ltdt_jax import data as D
+
+    old = random_dataset()
+    old.states[..., 2] = np.where(old.valid, np.float32(0.1), 0)
+    old.state_mean[2], old.state_std[2] = np.float32(0.1), np.float32(1e-6)
+    assert D.stats_dict(old)["std"][2] == 1.0
+    fixed = T.train(MODEL, TRAIN, old, tmp_path / "fixed", seeds=[0], progress=False)
+    monkeypatch.setattr(T, "stats_dict", lambda ds, atlas=None: {"mean": ds.state_mean, "std": ds.state_std})
+    raw = T.train(MODEL, TRAIN, old, tmp_path / "raw", seeds=[0], progress=False)
+    assert raw.stats["std"][2] == np.float32(1e-6)
+    assert_trees_equal(params_of(fixed), params_of(raw))  # the feature's input is 0 either way
+    _, _, params, stats, meta = load_agent(tmp_path / "raw" / "checkpoints")
+    assert stats["std"][2] == 1.0 and meta["constant_std_read_as_one"]
+    np.testing.assert_array_equal(stats["std"][:2], old.state_std[:2])
+    assert "constant_std_read_as_one" not in load_agent(tmp_path / "fixed" / "checkpoints")[4]
+
+
 def test_nan_loss_stops_with_the_step_and_keeps_the_last_checkpoint(tmp_path, dataset):
     T.train(MODEL, TRAIN, dataset, tmp_path / "nan", seeds=[0], stop_at=10, progress=False)
     dataset.rewards[:] = np.nan  # returns-to-go become NaN -> the loss does too
