@@ -172,7 +172,8 @@ def tile_image_stats(tile_ids: np.ndarray, valid: np.ndarray, atlas: np.ndarray)
             freq = np.bincount(ids[:, v, w].astype(np.int64), minlength=num_tiles) / len(ids)
             mean[v, :, w] = np.einsum("t,tpqc->pqc", freq, a)
             second[v, :, w] = np.einsum("t,tpqc->pqc", freq, a**2)
-    std = safe_std(np.sqrt(np.maximum(second - mean**2, 0)))
+    var = second - mean**2  # a constant pixel's is float64 rounding, up to ~1e-11 at 255: that is 0
+    std = safe_std(np.sqrt(np.where(var <= 1e-9 * np.maximum(second, 1.0), 0.0, var)))
     shape = (V * P, W * P, a.shape[-1])
     return mean.reshape(shape).astype(np.float32), std.reshape(shape).astype(np.float32)
 

@@ -69,9 +69,10 @@ def test_a_constant_feature_gets_std_one_so_a_change_stays_small():
     assert abs((0.11 - mean[2]) / std[2]) < 0.02
     # the same for a pixel that one tile-id cell never changes (every sprite has it)
     atlas = rng.integers(0, 255, (3, 2, 2, 3)).astype(np.uint8)
-    atlas[:, 0, 0, 0] = 7
+    atlas[:, 0, 0, 0], atlas[:, 1, 1, 2] = 7, 201  # 201: its variance from the moments is rounding
     _, image_std = tile_image_stats(rng.integers(0, 3, (2, 5, 1, 1)), valid, atlas)
-    assert image_std[0, 0, 0] == 1.0 and (image_std.ravel()[1:] > 1).all()
+    assert image_std[0, 0, 0] == 1.0 and image_std[1, 1, 2] == 1.0
+    assert (np.delete(image_std.ravel(), [0, 3 * 2 + 3 + 2]) > 1).all()
 
 
 def _corrupt(path, how):
