@@ -76,7 +76,7 @@ def test_hindsight_foresight_agent_beats_the_no_language_agent(tmp_path, encoder
             "tiny", state_shape=(2,), action_heads=(4,), lang_dim=encoder.dim, max_timestep=16,
             model_overrides=dict(embed_dim=64, dropout=0.1),
             train_overrides=dict(num_steps=200, batch_size=32, steps_per_call=100, checkpoint_every=200))
-        # one seed, 200 steps: 0.15-0.16 against 1.00 for seeds 0 and 1 alike (75 s -> about 30 s)
+        # one seed, 200 steps: 0.15-0.16 against 1.00 for seeds 0 and 1 alike (75 s -> 20-48 s)
         result = train(model_cfg, train_cfg, dataset, tmp_path / setting, seeds=[0], progress=False)
         teacher = None if setting == "none" else make_teacher("aligned", get_spec("toy"), setting=setting)
         report = evaluate("toy", ModelPolicy(model_cfg, result.state["params"], result.stats),

@@ -149,7 +149,7 @@ def test_a_constant_feature_trains_and_loads_with_std_one_and_the_same_weights(t
     raw = T.train(MODEL, TRAIN, old, tmp_path / "raw", seeds=[0], progress=False)
     assert raw.stats["std"][2] == np.float32(1e-6)
     assert_trees_equal(params_of(fixed), params_of(raw))  # the feature's input is 0 either way
-    _, _, params, stats, meta = load_agent(tmp_path / "raw" / "checkpoints")
+    _, _, _, stats, meta = load_agent(tmp_path / "raw" / "checkpoints")
     assert stats["std"][2] == 1.0 and meta["constant_std_read_as_one"]
     np.testing.assert_array_equal(stats["std"][:2], old.state_std[:2])
     assert "constant_std_read_as_one" not in load_agent(tmp_path / "fixed" / "checkpoints")[4]
