@@ -213,7 +213,10 @@ def test_an_evaluation_cached_before_the_constant_std_rule_is_not_reused(finishe
     from experiments import rq1
 
     moved = copy_run(finished_run, tmp_path)
-    monkeypatch.setattr(ltdt_jax.checkpoint, "checkpoint_reads_constant_std_as_one", lambda d: "pool_hf" in str(d))
+    real = ltdt_jax.checkpoint.load_agent
+    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda *a, **k: (
+        lambda out: (*out[:4], dict(out[4], constant_std_read_as_one=True)) if "pool_hf" in str(a[0]) else out)(
+        real(*a, **k)))
     rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
     assert record_work == [("evaluate",)]  # pool H+F's only; no language's cached evaluation is reused
 
