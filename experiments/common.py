@@ -741,16 +741,15 @@ class Context:
         """Per-episode results of every seed's agent with one teacher (cached by key), worded from
         the test split of ``eval_pool`` (default: --eval-pool, else the training pool);
         ``env_overrides`` are extra environment keyword arguments (part of the key when given)."""
-        from ltdt_jax.checkpoint import load_agent
+        from ltdt_jax.checkpoint import checkpoint_reads_constant_std_as_one, load_agent
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
         options = resolve_teacher_options(self.args, teacher, teacher_options)
         task_set = self.spec.eval_task_set(task_set, disturbances=not self.args.no_disturbances)
         eval_pool = Path(eval_pool) if eval_pool is not None else self.eval_pool_path
-        model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
         # An agent whose checkpoint predates data.safe_std reads a constant feature with std 1 now:
         # its evaluations cached before then divided by 1e-6 and are not reused.
-        fixed = {"constant_std_one": True} if meta.get("constant_std_read_as_one") else {}
+        fixed = {"constant_std_one": True} if checkpoint_reads_constant_std_as_one(agent_dir / "checkpoints") else {}
         key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": said_by(options),
                       "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder,
                       "pool": file_digest(eval_pool),  # the pool the teacher words its feedback from
@@ -759,6 +758,7 @@ class Context:
         cached = read_checked_json(out, self.log)
         if cached is not None:
             return cached
+        model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
         env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}),
                           **(env_overrides or {}))
         seeds = [eval_offset + i for i in range(self.eval_episodes)]

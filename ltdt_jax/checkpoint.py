@@ -83,6 +83,11 @@ class Checkpointer:
         step = self.latest_step() if step is None else step
         return dict(self._restore(step, meta=ocp.args.JsonRestore())["meta"])
 
+    def read_stats(self, step: int | None = None) -> dict:
+        """The normalisation statistics of ``step`` alone (no train state: cheap)."""
+        step = self.latest_step() if step is None else step
+        return {k: np.asarray(v) for k, v in self._restore(step, stats=ocp.args.StandardRestore())["stats"].items()}
+
     def restore(self, abstract_state: Any, step: int | None = None):
         """(state, stats, meta) of ``step`` (default: the latest), shaped like ``abstract_state``,
         checked against the checksums saved with it."""
@@ -144,11 +149,28 @@ def load_agent(checkpoint_dir: str | os.PathLike, step: int | None = None):
         ckpt.close()
     params = jax.device_get(state["params"])
     check_finite(params, meta, ckpt.step_dir(step))
-    if "std" in stats:  # an older checkpoint's constant features (data.stored_std); the weights are the same
-        std = stored_std(stats["std"])
-        if not np.array_equal(std, stats["std"]):
-            stats, meta = dict(stats, std=std), dict(meta, constant_std_read_as_one=True)
+    if reads_constant_std_as_one(stats):  # an older checkpoint's (data.stored_std); the weights are the same
+        stats, meta = dict(stats, std=stored_std(stats["std"])), dict(meta, constant_std_read_as_one=True)
     return model_cfg, train_cfg, params, stats, meta
+
+
+def reads_constant_std_as_one(stats: Mapping[str, np.ndarray]) -> bool:
+    """Whether these saved statistics hold a constant feature's old std of 1e-6, which
+    ``load_agent`` reads as 1 (checkpoints written before ``data.safe_std``)."""
+    return "std" in stats and not np.array_equal(stored_std(stats["std"]), stats["std"])
+
+
+def checkpoint_reads_constant_std_as_one(checkpoint_dir: str | os.PathLike) -> bool:
+    """``reads_constant_std_as_one`` of a run's latest checkpoint, reading its statistics only
+    (False where there is no checkpoint: ``load_agent`` then says so when it is asked)."""
+    if not Path(checkpoint_dir).is_dir():
+        return False
+    ckpt = Checkpointer(checkpoint_dir)
+    try:
+        step = ckpt.latest_step()
+        return step is not None and reads_constant_std_as_one(ckpt.read_stats(step))
+    finally:
+        ckpt.close()
 
 
 def check_finite(params: Any, meta: Mapping[str, Any], where: Path) -> None:

@@ -167,12 +167,16 @@ def rows_of(run_dir):
     return json.loads((run_dir / "results.json").read_text())["rows"]
 
 
-def test_a_copied_run_directory_is_reused_as_it_is(finished_run, tmp_path, record_work):
+def test_a_copied_run_directory_is_reused_as_it_is(finished_run, tmp_path, record_work, monkeypatch):
+    import ltdt_jax.checkpoint
     from experiments import rq1
 
     moved = copy_run(finished_run, tmp_path)
+    restored = []
+    real = ltdt_jax.checkpoint.load_agent
+    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda *a, **k: (restored.append(a[0]), real(*a, **k))[1])
     rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
-    assert record_work == []
+    assert record_work == [] and restored == []  # a cached evaluation restores no train state
     assert rows_of(moved) == rows_of(finished_run)
 
 
@@ -213,10 +217,7 @@ def test_an_evaluation_cached_before_the_constant_std_rule_is_not_reused(finishe
     from experiments import rq1
 
     moved = copy_run(finished_run, tmp_path)
-    real = ltdt_jax.checkpoint.load_agent
-    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda *a, **k: (
-        lambda out: (*out[:4], dict(out[4], constant_std_read_as_one=True)) if "pool_hf" in str(a[0]) else out)(
-        real(*a, **k)))
+    monkeypatch.setattr(ltdt_jax.checkpoint, "checkpoint_reads_constant_std_as_one", lambda d: "pool_hf" in str(d))
     rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
     assert record_work == [("evaluate",)]  # pool H+F's only; no language's cached evaluation is reused
 

@@ -14,7 +14,7 @@ import pytest
 
 from conftest import random_dataset
 from ltdt_jax import train as T
-from ltdt_jax.checkpoint import Checkpointer, load_agent
+from ltdt_jax.checkpoint import Checkpointer, checkpoint_reads_constant_std_as_one, load_agent
 from ltdt_jax.config import ModelConfig, TrainConfig
 
 MODEL = ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1,
@@ -153,6 +153,8 @@ def test_a_constant_feature_trains_and_loads_with_std_one_and_the_same_weights(t
     assert stats["std"][2] == 1.0 and meta["constant_std_read_as_one"]
     np.testing.assert_array_equal(stats["std"][:2], old.state_std[:2])
     assert "constant_std_read_as_one" not in load_agent(tmp_path / "fixed" / "checkpoints")[4]
+    assert checkpoint_reads_constant_std_as_one(tmp_path / "raw" / "checkpoints")
+    assert not checkpoint_reads_constant_std_as_one(tmp_path / "fixed" / "checkpoints")
 
 
 def test_nan_loss_stops_with_the_step_and_keeps_the_last_checkpoint(tmp_path, dataset):
