@@ -147,6 +147,9 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--pad-language", default="masked", choices=("masked", "silence"),
                    help="a window's left padding: masked out (default) or attended as silent steps (the "
                         "official Messenger/MetaWorld code, whose agents so see silence in every short window)")
+    p.add_argument("--state-norm", default="data", choices=("data", "none"),
+                   help="normalise states with the training data's mean and std (default; the paper says "
+                        "nothing), or not at all (the official MetaWorld code)")
     p.add_argument("--no-disturbances", action="store_true",
                    help="evaluate MetaWorld without the paper's random disturbances (the clean task)")
     p.add_argument("--workers", type=int, default=1, help="data-generation worker processes")
@@ -539,7 +542,7 @@ class Context:
         a = self.args
         evaluated = {t: self.spec.eval_task_set(t, not a.no_disturbances) for t in self.spec.eval_tasks}
         return {"eval_task_sets": evaluated, "train_silence": a.train_silence, "pad_language": a.pad_language,
-                "readout": a.readout, **self.voice_protocol()}
+                "readout": a.readout, "state_norm": a.state_norm, **self.voice_protocol()}
 
     def voice_protocol(self) -> dict:
         """Which pool worded the evaluation, and the training options for a new voice."""
@@ -651,7 +654,8 @@ class Context:
         from ltdt_jax.config import ADAPT_OVERRIDES, make_configs
 
         sizes, spec = self.sizes, self.spec
-        model_overrides = dict(sizes.model_overrides, readout=self.args.readout, pad_language=self.args.pad_language)
+        model_overrides = dict(sizes.model_overrides, readout=self.args.readout, pad_language=self.args.pad_language,
+                               state_norm=self.args.state_norm)
         if spec.name == "homegrid":
             model_overrides.setdefault("state_encoder", "tiles")
         if spec.observation_text:
@@ -691,7 +695,10 @@ class Context:
         model_cfg, train_cfg = self.configs(dataset, adapt=adapt)
         # Keyed on the dataset's content and the base agent's key, never on a path: a run directory
         # can be moved, copied or shared and is reused as it is.
-        key = digest({"data": content_checksums(dataset_path), "model": to_dict(model_cfg),
+        model_key = to_dict(model_cfg)
+        if model_key["state_norm"] == "data":  # the only behaviour before the option: those agents keep their key
+            del model_key["state_norm"]
+        key = digest({"data": content_checksums(dataset_path), "model": model_key,
                       "train": to_dict(train_cfg), "seeds": self.seeds, "init": init_from.name if init_from else None})
         agent_dir = self.run_dir / "agents" / f"{name}-{key}"
         done = agent_dir / "DONE"

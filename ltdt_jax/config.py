@@ -52,6 +52,10 @@ class ModelConfig:
     the silence embedding as their language (the official Messenger/MetaWorld code, whose padding
     is unmasked and whose language pad value is ``encode("")``), so every short window shows the
     agent silence; the loss still leaves padded steps out."""
+    state_norm: str = "data"
+    """``data``: states are normalised with the training data's per-feature mean and std (ours; the
+    paper says nothing; the official HomeGrid/ALFWorld code, and Messenger's with fixed files).
+    ``none``: mean 0 and std 1, states as the environment gives them (the official MetaWorld code)."""
     compute_dtype: str = "float32"
     """dtype of the matrix products (``bfloat16`` for mixed precision); parameters stay fp32."""
 
@@ -63,6 +67,7 @@ class ModelConfig:
             "loss": ("ce", "bce_onehot"),
             "compute_dtype": ("float32", "bfloat16"),
             "pad_language": ("masked", "silence"),
+            "state_norm": ("data", "none"),
         }
         for field, allowed in checks.items():
             if getattr(self, field) not in allowed:

@@ -312,9 +312,10 @@ def json_default(x):
     raise TypeError(f"cannot serialise {type(x)}")
 
 
-def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None) -> Mapping[str, np.ndarray]:
+def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None, normalise: bool = True) -> Mapping[str, np.ndarray]:
     """The ``stats`` the model reads: state mean/std, or, for tile views rendered through a
-    sprite ``atlas``, the per-pixel image statistics and the atlas itself."""
+    sprite ``atlas``, the per-pixel image statistics and the atlas itself; ``normalise=False``
+    gives mean 0 and std 1 of the same shapes (``ModelConfig.state_norm="none"``)."""
     if atlas is None:
         stats = {"mean": dataset.state_mean, "std": stored_std(dataset.state_std)}
     elif dataset.image_mean is not None:
@@ -322,6 +323,8 @@ def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None) -> Mapping[str
     else:
         mean, std = tile_image_stats(dataset.states, dataset.valid, atlas)
         stats = {"mean": mean, "std": std, "atlas": atlas}
+    if not normalise:
+        stats.update(mean=np.zeros_like(stats["mean"]), std=np.ones_like(stats["std"]))
     if "silence_id" in dataset.meta:  # the silence embedding, for ModelConfig.pad_language="silence"
         stats["empty_lang"] = dataset.lang_table[int(dataset.meta["silence_id"])]
     return stats

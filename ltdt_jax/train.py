@@ -302,7 +302,7 @@ def train(
     seeds = [int(s) for s in seeds]
     meta = run_meta(model_cfg, train_cfg, seeds, {"dataset": dataset.meta, **(extra_meta or {})})
     data = to_device(dataset, train_cfg.return_scale)
-    stats_np = stats_dict(dataset, atlas)
+    stats_np = stats_dict(dataset, atlas, normalise=model_cfg.state_norm == "data")
     stats = {k: jnp.asarray(v) for k, v in stats_np.items()}
     seed_array = jnp.asarray(seeds, jnp.int32)
 

@@ -161,3 +161,6 @@ def test_tile_views_keep_image_statistics_beside_the_symbolic_ones(tmp_path):
     symbolic, rendered = stats_dict(back), stats_dict(back, atlas)
     assert symbolic["mean"].shape == (3, 3) and "atlas" not in symbolic
     assert rendered["mean"].shape == (12, 12, 3) and rendered["atlas"] is atlas
+    for stats, kept in ((stats_dict(back, normalise=False), symbolic), (stats_dict(back, atlas, normalise=False), rendered)):
+        # state_norm="none" (the official MetaWorld code): the same shapes, mean 0 and std 1
+        assert stats["mean"].shape == kept["mean"].shape and not stats["mean"].any() and (stats["std"] == 1).all()
