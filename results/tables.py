@@ -37,6 +37,13 @@ def minutes(wall: str) -> str:
     return f"{seconds // 60} min {seconds % 60:02d} s"
 
 
+def variant(results: dict) -> str:
+    """", pad silence" and/or ", states not normalised" where a run used the official code's
+    option (``--pad-language silence``, ``--state-norm none``); "" for the defaults."""
+    return "".join((", pad silence" if results.get("pad_language", "masked") != "masked" else "",
+                    ", states not normalised" if results.get("state_norm", "data") != "data" else ""))
+
+
 def rq1_table() -> list[str]:
     out = ["| environment | train silence | runs x episodes | " + " | ".join(LABELS[s] for s in ORDER["rq1"])
            + " | wall, peak RSS |", "|---" * (len(ORDER["rq1"]) + 4) + "|"]
@@ -49,8 +56,7 @@ def rq1_table() -> list[str]:
         runs = f"{rows['none']['runs']} x {rows['none']['episodes_per_run']}"
         best = max(rows.values(), key=lambda r: r["success_mean"])["setting"]
         cells = [("" if s not in rows else f"**{cell(rows[s])}**" if s == best else cell(rows[s])) for s in ORDER["rq1"]]
-        extra = "" if results.get("pad_language", "masked") == "masked" else f", pad {results['pad_language']}"
-        out.append(f"| {results['env']}{extra} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
+        out.append(f"| {results['env']}{variant(results)} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
                    + f" | {minutes(info['wall'])}, {info['rss']} |")
     return out
 
@@ -97,7 +103,7 @@ def options_table() -> list[str]:
     for folder, label in runs:
         results, info = load(folder.parent.name)
         rob = (results.get("robustness") or {}).get("pool_hf")
-        if rob is None or results.get("pad_language", "masked") != "masked":
+        if rob is None or variant(results):
             continue
         if label is None:
             label = training_options(results) or default
@@ -156,7 +162,8 @@ def rq2_table(metric: str = "success") -> list[str]:
     groups: dict[tuple, dict] = {}
     for folder in sorted(HERE.glob("rq2-*/results.json")):
         results, info = load(folder.parent.name)
-        group = groups.setdefault((results["env"], results.get("train_silence", 0)), {"rows": {}, "costs": []})
+        group = groups.setdefault((results["env"] + variant(results), results.get("train_silence", 0)),
+                                  {"rows": {}, "costs": []})
         for r in results["rows"]:
             group["rows"].setdefault(r["setting"], {})[r["shots"]] = r
         shots_here = "/".join(str(n) for n in results["shots"])
