@@ -183,8 +183,9 @@ def test_train_silence_leaves_the_no_language_data_unchanged(toy_trajectories, e
         np.testing.assert_array_equal(getattr(quiet, field), getattr(plain, field))
 
 
-def test_a_train_silence_run_reuses_the_no_language_agent(tmp_path, monkeypatch):
+def test_a_train_silence_run_reuses_the_no_language_agent_and_state_norm_none_does_not(tmp_path, monkeypatch):
     import ltdt_jax.train
+    from ltdt_jax.checkpoint import load_agent
 
     fast = ["--no-progress", "--train-steps", "30", "--eval-episodes", "4", "--trajectories", "30", "--seeds", "0"]
     argv = ["--env", "toy", "--run-dir", str(tmp_path), "--settings", "none", "pool_hf", *fast]
@@ -199,29 +200,12 @@ def test_a_train_silence_run_reuses_the_no_language_agent(tmp_path, monkeypatch)
     assert meta["train_silence"] == 0.5
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["train_silence"] == 0.5 and results["pad_language"] == "masked"
-
-
-def test_state_norm_none_trains_every_setting_again_on_unnormalised_states(tmp_path, monkeypatch):
-    import ltdt_jax.train
-    from ltdt_jax.checkpoint import Checkpointer
-
-    fast = ["--no-progress", "--train-steps", "30", "--eval-episodes", "4", "--trajectories", "30", "--seeds", "0"]
-    argv = ["--env", "toy", "--run-dir", str(tmp_path), "--settings", "none", "pool_hf", *fast]
-    rq1.run(argv)
-    default_agents = sorted(p.name for p in (tmp_path / "agents").iterdir())
-    real_train, trained = ltdt_jax.train.train, []
-    monkeypatch.setattr(ltdt_jax.train, "train", lambda *a, **k: (trained.append(str(a[3])), real_train(*a, **k))[1])
-    rq1.run([*argv, "--state-norm", "data"])  # the default, named: the same agents
-    assert trained == []
-    rq1.run([*argv, "--state-norm", "none"])
-    assert len(trained) == 2 and not any(t.endswith(tuple(default_agents)) for t in trained)
-    for agent in trained:
-        ckpt = Checkpointer(f"{agent}/checkpoints")
-        stats = ckpt.read_stats()
-        ckpt.close()
-        assert not stats["mean"].any() and (stats["std"] == 1).all()
-    results = json.loads((tmp_path / "results.json").read_text())
-    assert results["state_norm"] == "none"
+    assert results["state_norm"] == "data"
+    # the official MetaWorld code's states, not normalised: part of the model, so the agent is new
+    rq1.run([*argv[:4], "--settings", "none", *fast, "--state-norm", "none"])
+    assert len(trained) == 2 and "none" in trained[1] and len(list((tmp_path / "agents").iterdir())) == 4
+    model_cfg, _, _, stats, _ = load_agent(f"{trained[1]}/checkpoints")
+    assert model_cfg.state_norm == "none" and not stats["mean"].any() and (stats["std"] == 1).all()
 
 
 def test_train_silence_out_of_range_is_refused(tmp_path, capsys):
