@@ -145,7 +145,8 @@ def test_a_constant_feature_trains_and_loads_with_std_one_and_the_same_weights(t
     old.state_mean[2], old.state_std[2] = np.float32(0.1), np.float32(1e-6)
     assert D.stats_dict(old)["std"][2] == 1.0
     fixed = T.train(MODEL, TRAIN, old, tmp_path / "fixed", seeds=[0], progress=False)
-    monkeypatch.setattr(T, "stats_dict", lambda ds, atlas=None: {"mean": ds.state_mean, "std": ds.state_std})
+    monkeypatch.setattr(T, "stats_dict",
+                        lambda ds, atlas=None, normalise=True: {"mean": ds.state_mean, "std": ds.state_std})
     raw = T.train(MODEL, TRAIN, old, tmp_path / "raw", seeds=[0], progress=False)
     assert raw.stats["std"][2] == np.float32(1e-6)
     assert_trees_equal(params_of(fixed), params_of(raw))  # the feature's input is 0 either way
