@@ -44,6 +44,7 @@ PARALLEL_MODES = ("none", "data", "seeds", "auto")  # ltdt_jax.parallel.MODES (n
 # 2: single-head actions compared with the expert's flattened (before, every step was a "mistake").
 TEACHERS_VERSION = 2
 EVAL_SEED_OFFSET = 1_000_000  # evaluation episodes never share a seed with training data
+PROCESS_0_WAIT_S = 3_600  # how long the other processes of a --coordinator run wait for process 0's datasets
 ADAPT_SEED_OFFSET = 2_000_000
 
 RQ1_SETTINGS = ("none", "template_h", "template_f", "template_hf", "pool_hf")
@@ -592,6 +593,7 @@ class Context:
         dirs = {s: self.setting_dir(s) for s in settings}
         wanted = [s for s in settings if not (root / dirs[s] / "meta.json").is_file()]
         if wanted and self.other_process_writes():
+            self.wait_for_process_0([root / dirs[s] / "meta.json" for s in wanted], f"the datasets in {root}")
             wanted = []
         if wanted:
             with self.times("rollouts"):
@@ -617,6 +619,20 @@ class Context:
         import jax
 
         return jax.process_index() != 0
+
+    def wait_for_process_0(self, paths: Sequence[Path], what: str) -> None:
+        """Poll the shared run directory until process 0 has written ``paths``. Waiting inside the
+        collective barrier instead fails when process 0's work is long: the first barrier opens
+        Gloo's connections, which time out (seen with 2 processes on a loaded 2-core machine)."""
+        deadline = time.monotonic() + PROCESS_0_WAIT_S
+        while not all(Path(p).is_file() for p in paths):
+            if time.monotonic() > deadline:
+                import jax
+
+                raise RuntimeError(
+                    f"process {jax.process_index()} waited {PROCESS_0_WAIT_S} s for process 0 to write {what}: "
+                    "is process 0 running, and do all processes share this run directory (--run-dir)?")
+            time.sleep(1.0)
 
     def sync_processes(self, name: str) -> None:
         if self.args.coordinator:
