@@ -591,10 +591,8 @@ class Context:
         }
         root = self.data_root / f"{env}-{task_set}-n{num}-{digest(key_fields)}"
         dirs = {s: self.setting_dir(s) for s in settings}
-        wanted = [s for s in settings if not (root / dirs[s] / "meta.json").is_file()]
-        if wanted and self.other_process_writes():
-            self.wait_for_process_0([root / dirs[s] / "meta.json" for s in wanted], f"the datasets in {root}")
-            wanted = []
+        wanted = [] if self.other_process_writes() else [
+            s for s in settings if not (root / dirs[s] / "meta.json").is_file()]
         if wanted:
             with self.times("rollouts"):
                 trajectories = self._trajectories(root, task_set, num, seed_offset)
@@ -607,7 +605,7 @@ class Context:
                     extra_meta={"task_set": task_set, "generator": key_fields,
                                 "kept_only_successful": env in KEEP_SUCCESSFUL_ONLY})
                 write_dataset(dataset, root / dirs[s], overwrite=True)
-        self.sync_processes(f"datasets {root.name}")
+        self.sync_processes(f"datasets {root.name}", written=[root / dirs[s] / "meta.json" for s in settings])
         for s in settings:
             load_dataset(root / dirs[s], verify_checksums=False)  # fail early on a damaged cache
         return {s: root / dirs[s] for s in settings}
@@ -620,25 +618,25 @@ class Context:
 
         return jax.process_index() != 0
 
-    def wait_for_process_0(self, paths: Sequence[Path], what: str) -> None:
-        """Poll the shared run directory until process 0 has written ``paths``. Waiting inside the
-        collective barrier instead fails when process 0's work is long: the first barrier opens
-        Gloo's connections, which time out (seen with 2 processes on a loaded 2-core machine)."""
+    def sync_processes(self, name: str, written: Sequence[Path] = ()) -> None:
+        """A barrier of every process; the others first poll the shared run directory until
+        process 0 has written ``written``. Waiting inside the barrier instead fails when process 0's
+        work is long: the first barrier opens Gloo's connections, which time out (seen with 2
+        processes on a loaded 2-core machine)."""
+        if not self.args.coordinator:
+            return
+        import jax
+        from jax.experimental import multihost_utils
+
         deadline = time.monotonic() + PROCESS_0_WAIT_S
-        while not all(Path(p).is_file() for p in paths):
+        while jax.process_index() != 0 and not all(Path(p).is_file() for p in written):
             if time.monotonic() > deadline:
-                import jax
-
+                missing = next(str(p) for p in written if not Path(p).is_file())
                 raise RuntimeError(
-                    f"process {jax.process_index()} waited {PROCESS_0_WAIT_S} s for process 0 to write {what}: "
-                    "is process 0 running, and do all processes share this run directory (--run-dir)?")
+                    f"process {jax.process_index()} waited {PROCESS_0_WAIT_S} s for process 0 to write {missing} "
+                    f"({name}): is process 0 running, and do all processes share this run directory (--run-dir)?")
             time.sleep(1.0)
-
-    def sync_processes(self, name: str) -> None:
-        if self.args.coordinator:
-            from jax.experimental import multihost_utils
-
-            multihost_utils.sync_global_devices(name)
+        multihost_utils.sync_global_devices(name)
 
     def _trajectories(self, root: Path, task_set: str, num: int, seed_offset: int):
         from ltdt_jax.generate import collect

@@ -59,13 +59,11 @@ def datasets(ctx, task_set: str, num: int, settings: Sequence[str]) -> dict[str,
         key = digest({"minari": source["id"], "data": file_digest(source["data_file"]), "num": n,
                       "encoder": ctx.args.encoder})
         path = ctx.data_root / f"minari-{source['id'].replace('/', '_')}-n{n}-{key}" / setting
-        if not (path / "meta.json").is_file() and ctx.other_process_writes():
-            ctx.wait_for_process_0([path / "meta.json"], f"the dataset {path}")
-        elif not (path / "meta.json").is_file():
+        if not (path / "meta.json").is_file() and not ctx.other_process_writes():
             ctx.log(f"reading {n} episodes of the Minari dataset {source['id']} into {path}")
             write_dataset(minari_io.from_minari(source["id"], ctx.encoder, num=n, atlas=ctx.atlas()), path,
                           overwrite=True)
-        ctx.sync_processes(f"minari {path.parent.name}")
+        ctx.sync_processes(f"minari {path.parent.name}", written=[path / "meta.json"])
         load_dataset(path, verify_checksums=False)  # fail early on a damaged cache
         out[setting] = path
     return out
