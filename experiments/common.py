@@ -151,6 +151,10 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--state-norm", default="data", choices=("data", "none"),
                    help="normalise states with the training data's mean and std (default; the paper says "
                         "nothing), or not at all (the official MetaWorld code)")
+    p.add_argument("--adapt-lr", type=float, default=None, metavar="LR",
+                   help="learning rate of the few-shot adaptation (rq2, aligned --rq 2); default: the preset's "
+                        "(paper: a tenth of pre-training in Messenger and MetaWorld; medium and smoke: 1e-3, "
+                        "as in pre-training)")
     p.add_argument("--no-disturbances", action="store_true",
                    help="evaluate MetaWorld without the paper's random disturbances (the clean task)")
     p.add_argument("--workers", type=int, default=1, help="data-generation worker processes")
@@ -222,6 +226,8 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
+    if getattr(args, "adapt_lr", None) is not None and not args.adapt_lr > 0:
+        raise UsageError(f"--adapt-lr must be a positive learning rate, got {args.adapt_lr}")
     if not 0.0 <= args.train_silence <= 1.0:
         raise UsageError(f"--train-silence must be a probability in [0, 1], got {args.train_silence}")
     check_seeds(getattr(args, "seeds", None))
@@ -543,7 +549,8 @@ class Context:
         a = self.args
         evaluated = {t: self.spec.eval_task_set(t, not a.no_disturbances) for t in self.spec.eval_tasks}
         return {"eval_task_sets": evaluated, "train_silence": a.train_silence, "pad_language": a.pad_language,
-                "readout": a.readout, "state_norm": a.state_norm, **self.voice_protocol()}
+                "readout": a.readout, "state_norm": a.state_norm, "adapt_lr": a.adapt_lr,  # None: the preset's
+                **self.voice_protocol()}
 
     def voice_protocol(self) -> dict:
         """Which pool worded the evaluation, and the training options for a new voice."""
@@ -678,6 +685,8 @@ class Context:
         steps = sizes.adapt_steps if adapt else sizes.train_steps
         if adapt:
             train_overrides.update(ADAPT_OVERRIDES.get(sizes.model_preset, {}))
+            if self.args.adapt_lr is not None:
+                train_overrides["learning_rate"] = self.args.adapt_lr
         if self.args.train_steps:
             steps = self.args.train_steps if not adapt else max(1, self.args.train_steps // 10)
         if steps:

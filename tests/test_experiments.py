@@ -99,7 +99,10 @@ def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     assert_outputs(tmp_path)
 
 
-def test_rq2_lines_over_shots(tmp_path):
+def test_rq2_lines_over_shots_and_adapt_lr_retrains_only_the_adapted_agent(tmp_path, monkeypatch):
+    import ltdt_jax.train
+    from ltdt_jax.checkpoint import load_agent
+
     out = rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "0", "3", "5", "--settings", "none", "pool_hf", *FAST])
     assert_outputs(tmp_path)
     assert sorted((r["setting"], r["shots"]) for r in out["rows"]) == [
@@ -109,6 +112,14 @@ def test_rq2_lines_over_shots(tmp_path):
         [f"rq2-pretrain-{s}" for s in ("none", "pool_hf")] + [f"rq2-{s}-adapt{n}-pool_hf" for s in ("none", "pool_hf") for n in (3, 5)])
     evaluated = {json.loads(f.read_text())["agent"] for f in (tmp_path / "eval").glob("*.json")}
     assert {"rq2-pretrain-none", "rq2-pretrain-pool_hf"} <= {a.rsplit("-", 1)[0] for a in evaluated}
+    assert json.loads((tmp_path / "results.json").read_text())["adapt_lr"] is None  # the preset's
+    # --adapt-lr: the pre-trained agent is reused, the adapted one trained anew at that rate
+    real_train, trained = ltdt_jax.train.train, []
+    monkeypatch.setattr(ltdt_jax.train, "train", lambda *a, **k: (trained.append(a[3]), real_train(*a, **k))[1])
+    rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "3", "--settings", "none", *FAST, "--adapt-lr", "3e-4"])
+    assert len(trained) == 1 and trained[0].name.startswith("rq2-none-adapt3-pool_hf-")
+    assert load_agent(trained[0] / "checkpoints")[1].learning_rate == 3e-4
+    assert json.loads((tmp_path / "results.json").read_text())["adapt_lr"] == 3e-4
 
 
 @pytest.mark.slow  # eight trainings (31 s); rq2's adaptation runs end to end above, aligned rq1 below
@@ -168,6 +179,7 @@ def test_messenger_rq1_smoke(tmp_path):
     (["--env", "toy", "--preset", "huge"], "unknown preset 'huge'; choose one of: smoke, medium, paper"),
     (["--env", "toy", "--settings", "pool_xyz"], "unknown language setting"),
     (["--env", "toy", "--eval-episodes", "0"], "--eval-episodes must be at least 1"),
+    (["--env", "toy", "--adapt-lr", "0"], "--adapt-lr must be a positive learning rate, got 0.0"),
 ])
 def test_bad_input_is_refused_before_any_work(tmp_path, capsys, argv, message):
     with pytest.raises(SystemExit) as exit_info:
