@@ -145,6 +145,9 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
     p.add_argument("--train-silence", type=float, default=0.0, metavar="P",
                    help="replace each training step's feedback by silence with probability P, at the same "
                         "steps in every language setting (0: the paper's Algorithm 1, feedback at every step)")
+    p.add_argument("--part-drop", type=float, default=0.0, metavar="P",
+                   help="an H+F training step keeps only its hindsight or only its foresight (half each) with "
+                        "probability P (0: the paper's, both parts at every step; the official MetaWorld data: 0.3)")
     p.add_argument("--pad-language", default="masked", choices=("masked", "silence"),
                    help="a window's left padding: masked out (default) or attended as silent steps (the "
                         "official Messenger/MetaWorld code, whose agents so see silence in every short window)")
@@ -228,8 +231,9 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
     if getattr(args, "adapt_lr", None) is not None and not args.adapt_lr > 0:
         raise UsageError(f"--adapt-lr must be a positive learning rate, got {args.adapt_lr}")
-    if not 0.0 <= args.train_silence <= 1.0:
-        raise UsageError(f"--train-silence must be a probability in [0, 1], got {args.train_silence}")
+    for name in ("train_silence", "part_drop"):
+        if not 0.0 <= getattr(args, name) <= 1.0:
+            raise UsageError(f"--{name.replace('_', '-')} must be a probability in [0, 1], got {getattr(args, name)}")
     check_seeds(getattr(args, "seeds", None))
     if args.pool is not None and not Path(args.pool).is_file():
         raise UsageError(f"--pool {args.pool} is not a file")
@@ -262,9 +266,9 @@ def check_voice_args(args) -> None:
     if getattr(args, "mix_parts", False) and args.combine != "join":
         raise UsageError("--mix-parts words both parts as one text: it needs --combine join")
     if getattr(args, "from_minari", None) and (noise or getattr(args, "mix_parts", False)
-                                               or getattr(args, "pool_styles", False)):
-        raise UsageError("--word-noise/--mix-parts/--pool-styles act on data generation; a --from-minari "
-                         "dataset holds its worded text already")
+                                               or getattr(args, "pool_styles", False) or args.part_drop):
+        raise UsageError("--word-noise/--mix-parts/--pool-styles/--part-drop act on data generation; a "
+                         "--from-minari dataset holds its worded text already")
 
 
 def check_eval_pool_file(path: Path, args, flag: str) -> None:
@@ -548,7 +552,8 @@ class Context:
         """How the agents were trained and evaluated, beside the sizes: every results file says it."""
         a = self.args
         evaluated = {t: self.spec.eval_task_set(t, not a.no_disturbances) for t in self.spec.eval_tasks}
-        return {"eval_task_sets": evaluated, "train_silence": a.train_silence, "pad_language": a.pad_language,
+        return {"eval_task_sets": evaluated, "train_silence": a.train_silence, "part_drop": a.part_drop,
+                "pad_language": a.pad_language,
                 "readout": a.readout, "state_norm": a.state_norm, "adapt_lr": a.adapt_lr,  # None: the preset's
                 **self.voice_protocol()}
 
@@ -568,14 +573,17 @@ class Context:
         language (none of them changes no language, so its data and agent are shared)."""
         o = self.language_options(setting)
         return (setting + (f"-silence{o['train_silence']:g}" if o["train_silence"] else "")
+                + (f"-partdrop{o['part_drop']:g}" if o["part_drop"] else "")
                 + (f"-noise{o['word_noise']:g}" if o["word_noise"] else "") + ("-mixed" if o["mix_parts"] else "")
                 + ("-styles" if o["pool_styles"] else ""))
 
     def language_options(self, setting: str) -> dict:
         """``build_dataset``'s language options for a setting, each only where it changes the
-        language (none never; --mix-parts where both parts are said; --pool-styles pool settings)."""
+        language (none never; --part-drop and --mix-parts where both parts are said; --pool-styles
+        pool settings)."""
         a, parts = self.args, setting.split("_")[-1]
         return {"train_silence": 0.0 if setting == "none" else a.train_silence,
+                "part_drop": a.part_drop if parts == "hf" else 0.0,
                 "word_noise": 0.0 if setting == "none" else getattr(a, "word_noise", 0.0),
                 "mix_parts": getattr(a, "mix_parts", False) and parts == "hf",
                 "pool_styles": getattr(a, "pool_styles", False) and setting.startswith("pool_")}

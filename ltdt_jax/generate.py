@@ -204,6 +204,18 @@ def silenced_steps(seed: int, trajectory_seed: int, length: int, p: float) -> np
     return np.random.default_rng([seed, trajectory_seed, 15485863]).random(length) < p
 
 
+def drop_parts(parts: list[tuple[str, str]], seed: int, trajectory_seed: int, p: float):
+    """``part_drop=p``: a step that says both parts keeps only its hindsight with probability p/2
+    and only its foresight with probability p/2 (the official MetaWorld data: 70% both, 15% H
+    only, 15% F only, p = 0.3). The stream depends on neither the setting nor the pool, so every
+    H+F setting drops the same part at the same steps. Returns the parts and the steps dropped."""
+    if p <= 0:
+        return parts, 0
+    draws = np.random.default_rng([seed, trajectory_seed, 32452843]).random(len(parts))
+    out = [((h, "") if u < p / 2 else ("", f)) if h and f and u < p else (h, f) for (h, f), u in zip(parts, draws)]
+    return out, sum(a != b for a, b in zip(out, parts))
+
+
 def voice_rng(seed: int, trajectory_seed: int, setting: str) -> np.random.Generator:
     """The stream of the new-voice options (mixed parts, word noise) of one trajectory under one
     setting: separate from ``language_rng``, so the options leave the paraphrase draws alone."""
@@ -230,6 +242,7 @@ def build_dataset(
     atlas: np.ndarray | None = None,
     extra_meta: Mapping[str, Any] | None = None,
     train_silence: float = 0.0,
+    part_drop: float = 0.0,
     word_noise: float = 0.0,
     mix_parts: bool = False,
     pool_styles: bool = False,
@@ -241,6 +254,8 @@ def build_dataset(
     Messenger code's way). ``train_silence``: each step's feedback is replaced by silence with
     this probability (``silenced_steps``; 0, the default, is the paper's Algorithm 1, feedback at
     every step), so that an agent meets in training the silence an online teacher keeps.
+    ``part_drop``: a step with both parts keeps only one of them with this probability
+    (``drop_parts``; 0, the default, is the paper's; the official MetaWorld data drop 0.3).
 
     Options for generalising to a new voice (``envs.augment``; none changes the no-language
     setting, and all are seeded by ``seed``): ``pool_styles`` samples the pool settings from a
@@ -254,6 +269,8 @@ def build_dataset(
         raise ValueError("no trajectories to build a dataset from")
     if not 0.0 <= train_silence <= 1.0:
         raise ValueError(f"train_silence={train_silence!r} must be a probability in [0, 1]")
+    if not 0.0 <= part_drop <= 1.0:
+        raise ValueError(f"part_drop={part_drop!r} must be a probability in [0, 1]")
     if not 0.0 <= word_noise <= 1.0:
         raise ValueError(f"word_noise={word_noise!r} must be a probability in [0, 1]")
     if mix_parts and combine != "join":
@@ -270,12 +287,14 @@ def build_dataset(
     valid = np.zeros((N, T), bool)
     step_parts: list[tuple[str, str]] = []
     obs_texts: list[str] = []
-    silenced = mixed = noised = words = 0
+    silenced = dropped = mixed = noised = words = 0
     for i, traj in enumerate(trajectories):
         L = traj.length
         states[i, :L], actions[i, :L], rewards[i, :L], valid[i, :L] = traj.states, traj.actions, traj.rewards, True
         rng = language_rng(seed, traj.seed, setting)
         parts = [realise(pool, h, f, setting, rng, split="train") for h, f in zip(traj.hindsight, traj.foresight)]
+        parts, n = drop_parts(parts, seed, traj.seed, part_drop)
+        dropped += n
         if mix_parts or word_noise > 0:
             parts, counts = _new_voice(parts, voice_rng(seed, traj.seed, setting), mix_parts, word_noise)
             mixed, noised, words = mixed + counts[0], noised + counts[1], words + counts[2]
@@ -323,6 +342,8 @@ def build_dataset(
         "silence_id": 0,
         "train_silence": float(train_silence),
         "silenced_step_fraction": float(silenced / valid.sum()),
+        "part_drop": float(part_drop),
+        "dropped_part_fraction": float(dropped / valid.sum()),
         "word_noise": float(word_noise),
         "noised_word_fraction": float(noised / words) if words else 0.0,
         "mix_parts": bool(mix_parts),

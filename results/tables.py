@@ -39,10 +39,11 @@ def minutes(wall: str) -> str:
 
 def variant(results: dict) -> str:
     """", pad silence" and/or ", states not normalised" where a run used the official code's
-    option (``--pad-language silence``, ``--state-norm none``), ", adapt lr X" under ``--adapt-lr``;
-    "" for the defaults."""
+    option (``--pad-language silence``, ``--state-norm none``, ``--part-drop P``), ", adapt lr X"
+    under ``--adapt-lr``; "" for the defaults."""
     return "".join((", pad silence" if results.get("pad_language", "masked") != "masked" else "",
                     ", states not normalised" if results.get("state_norm", "data") != "data" else "",
+                    f", H+F part drop {results['part_drop']:g}" if results.get("part_drop") else "",
                     f", adapt lr {results['adapt_lr']:g}" if results.get("adapt_lr") is not None else ""))
 
 

@@ -3,7 +3,8 @@
 MetaWorld agents are evaluated with the paper's random disturbances unless ``--no-disturbances``;
 an action the environment overrides reaches the agent's context and the teacher as it was run;
 ``--train-silence P`` silences a fraction P of the training steps, at the same steps in every
-language setting, seeded, and leaves the no-language data as it is.
+language setting, seeded, and leaves the no-language data as it is; ``--part-drop P`` (the
+official MetaWorld data's) keeps one part of a fraction P of the H+F steps, alike.
 """
 import dataclasses
 import json
@@ -183,7 +184,39 @@ def test_train_silence_leaves_the_no_language_data_unchanged(toy_trajectories, e
         np.testing.assert_array_equal(getattr(quiet, field), getattr(plain, field))
 
 
-def test_a_train_silence_run_reuses_the_no_language_agent_and_state_norm_none_does_not(tmp_path, monkeypatch):
+def test_part_drop_keeps_one_part_of_a_fraction_p_of_h_f_steps_seeded_and_alike_in_every_setting(
+        toy_trajectories, encoder):
+    p = 0.4
+    # template sentences are fixed per template, so a step's H+F text is its H text, then its F text
+    h, f, hf = (_texts(build_dataset(toy_trajectories, "toy", s, encoder))
+                for s in ("template_h", "template_f", "template_hf"))
+    drop = build_dataset(toy_trajectories, "toy", "template_hf", encoder, part_drop=p)
+    both = only_h = only_f = 0
+    for got, a, b, ab in zip(*(t for rows in (_texts(drop), h, f, hf) for t in [sum(rows, [])])):
+        if not (a and b):  # one part said (the first step has no hindsight): nothing to drop
+            assert got == ab
+            continue
+        assert got in (ab, a, b)
+        both, only_h, only_f = both + (got == ab), only_h + (got == a), only_f + (got == b)
+    n = both + only_h + only_f
+    assert abs((only_h + only_f) / n - p) < 4 * np.sqrt(p * (1 - p) / n)
+    assert abs(only_h / (only_h + only_f) - 0.5) < 4 * np.sqrt(0.25 / (only_h + only_f))
+    assert drop.meta["part_drop"] == p
+    assert drop.meta["dropped_part_fraction"] == pytest.approx((only_h + only_f) / drop.valid.sum())
+    base = build_dataset(toy_trajectories, "toy", "template_hf", encoder)
+    for field in ("states", "actions", "rewards", "valid", "task_ids"):
+        np.testing.assert_array_equal(getattr(drop, field), getattr(base, field))
+    # seeded, and the draws depend on neither the setting nor the pool: pool H+F drops as many steps
+    assert _texts(build_dataset(toy_trajectories, "toy", "template_hf", encoder, part_drop=p)) == _texts(drop)
+    assert _texts(build_dataset(toy_trajectories, "toy", "template_hf", encoder, part_drop=p, seed=1)) != _texts(drop)
+    pool = build_dataset(toy_trajectories, "toy", "pool_hf", encoder, part_drop=p)
+    assert pool.meta["dropped_part_fraction"] == drop.meta["dropped_part_fraction"]
+    for setting in ("none", "template_h", "pool_f"):  # no step says both parts
+        np.testing.assert_array_equal(build_dataset(toy_trajectories, "toy", setting, encoder, part_drop=p).lang_ids,
+                                      build_dataset(toy_trajectories, "toy", setting, encoder).lang_ids)
+
+
+def test_train_silence_and_part_drop_runs_reuse_the_no_language_agent_and_state_norm_none_does_not(tmp_path, monkeypatch):
     import ltdt_jax.train
     from ltdt_jax.checkpoint import load_agent
 
@@ -200,11 +233,16 @@ def test_a_train_silence_run_reuses_the_no_language_agent_and_state_norm_none_do
     assert meta["train_silence"] == 0.5
     results = json.loads((tmp_path / "results.json").read_text())
     assert results["train_silence"] == 0.5 and results["pad_language"] == "masked"
-    assert results["state_norm"] == "data"
+    assert results["state_norm"] == "data" and results["part_drop"] == 0.0
+    # --part-drop: new H+F data and agent, the no-language agent reused again
+    rq1.run([*argv, "--part-drop", "0.3"])
+    assert len(trained) == 2 and "pool_hf" in trained[1]
+    meta = json.loads(next((tmp_path / "data").glob("*/pool_hf-partdrop0.3/meta.json")).read_text())
+    assert meta["part_drop"] == 0.3 and json.loads((tmp_path / "results.json").read_text())["part_drop"] == 0.3
     # the official MetaWorld code's states, not normalised: part of the model, so the agent is new
     rq1.run([*argv[:4], "--settings", "none", *fast, "--state-norm", "none"])
-    assert len(trained) == 2 and "none" in trained[1] and len(list((tmp_path / "agents").iterdir())) == 4
-    model_cfg, _, _, stats, _ = load_agent(f"{trained[1]}/checkpoints")
+    assert len(trained) == 3 and "none" in trained[2] and len(list((tmp_path / "agents").iterdir())) == 5
+    model_cfg, _, _, stats, _ = load_agent(f"{trained[2]}/checkpoints")
     assert model_cfg.state_norm == "none" and not stats["mean"].any() and (stats["std"] == 1).all()
 
 
