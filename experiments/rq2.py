@@ -13,15 +13,23 @@ from experiments.common import (ADAPT_SEED_OFFSET, RQ2_SETTINGS, Context, Result
                                 add_teacher_args, base_parser, check_common, line_figure, main_guard)
 
 
+DRAW_STRIDE, MAX_DRAW = 10_000, 99  # a draw tries at most 20 seeds per shot; draws stay below 3,000,000
+
+
 def parse(argv=None):
     p = base_parser(__doc__.splitlines()[0])
     add_teacher_args(p)
     p.add_argument("--shots", type=int, nargs="+", default=[5, 10, 20], help="adaptation trajectories (several allowed; 0: the pre-trained agent, not adapted)")
     p.add_argument("--settings", nargs="+", default=list(RQ2_SETTINGS), help="pre-training language settings")
     p.add_argument("--adapt-setting", default="pool_hf", help="language of the adaptation data (paper: pool_hf)")
+    p.add_argument("--adapt-draw", type=int, default=0, metavar="K",
+                   help=f"which draw of the unseen task's trajectories to adapt on, 0-{MAX_DRAW} (every run adapts "
+                        f"on the same draw; draw K starts at seed {ADAPT_SEED_OFFSET:,} + {DRAW_STRIDE:,} K)")
     args = p.parse_args(argv)
     check_common(args)
     check_shots(args.shots)
+    if not 0 <= args.adapt_draw <= MAX_DRAW:
+        raise UsageError(f"--adapt-draw must be in 0-{MAX_DRAW}, got {args.adapt_draw}")
     from envs.language import SETTINGS
 
     bad = [s for s in args.settings + [args.adapt_setting] if s not in SETTINGS]
@@ -48,7 +56,8 @@ def adapted_agents(ctx: Context, settings, shots, adapt_setting=None):
                 out[(setting, 0)] = base
                 continue
             language = adapt_setting or setting
-            adapt = ctx.datasets("rq2_adapt", n, [language], seed_offset=ADAPT_SEED_OFFSET)[language]
+            offset = ADAPT_SEED_OFFSET + DRAW_STRIDE * getattr(ctx.args, "adapt_draw", 0)  # aligned: draw 0
+            adapt = ctx.datasets("rq2_adapt", n, [language], seed_offset=offset)[language]
             out[(setting, n)] = ctx.agent(f"rq2-{setting}-adapt{n}-{language}", adapt, init_from=base, adapt=True)
     return out, num
 
@@ -63,7 +72,7 @@ def run(argv=None) -> dict:
                     ctx.evaluation(agent, "rq2_adapt", args.teacher))
     meta = {"env": args.env, "preset": args.preset, "pretrain_trajectories": num, "shots": args.shots,
             "seeds": list(ctx.seeds), "eval_episodes": ctx.eval_episodes, "teacher": args.teacher,
-            "adapt_setting": args.adapt_setting}
+            "adapt_setting": args.adapt_setting, "adapt_draw": args.adapt_draw}
     return results.write(meta, line_figure(results.rows, "shots", "setting", "success", f"RQ2 {args.env}: unseen task",
                                            "adaptation trajectories (shots)"))
 

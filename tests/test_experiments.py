@@ -113,13 +113,19 @@ def test_rq2_lines_over_shots_and_adapt_lr_retrains_only_the_adapted_agent(tmp_p
     evaluated = {json.loads(f.read_text())["agent"] for f in (tmp_path / "eval").glob("*.json")}
     assert {"rq2-pretrain-none", "rq2-pretrain-pool_hf"} <= {a.rsplit("-", 1)[0] for a in evaluated}
     assert json.loads((tmp_path / "results.json").read_text())["adapt_lr"] is None  # the preset's
-    # --adapt-lr: the pre-trained agent is reused, the adapted one trained anew at that rate
+    # --adapt-lr and --adapt-draw: the pre-trained agent is reused, the adapted one trained anew at
+    # that rate on another draw of the unseen task's trajectories
     real_train, trained = ltdt_jax.train.train, []
     monkeypatch.setattr(ltdt_jax.train, "train", lambda *a, **k: (trained.append(a[3]), real_train(*a, **k))[1])
-    rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "3", "--settings", "none", *FAST, "--adapt-lr", "3e-4"])
+    rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "3", "--settings", "none", *FAST,
+             "--adapt-lr", "3e-4", "--adapt-draw", "2"])
     assert len(trained) == 1 and trained[0].name.startswith("rq2-none-adapt3-pool_hf-")
-    assert load_agent(trained[0] / "checkpoints")[1].learning_rate == 3e-4
-    assert json.loads((tmp_path / "results.json").read_text())["adapt_lr"] == 3e-4
+    _, train_cfg, _, _, meta = load_agent(trained[0] / "checkpoints")
+    assert train_cfg.learning_rate == 3e-4
+    seeds = [json.loads(p.read_text())["trajectory_seeds"] for p in (tmp_path / "data").glob("*rq2_adapt-n3-*/pool_hf/meta.json")]
+    assert sorted(min(s) >= 2_020_000 for s in seeds) == [False, True]  # draw 0 (above) and draw 2
+    saved = json.loads((tmp_path / "results.json").read_text())
+    assert saved["adapt_lr"] == 3e-4 and saved["adapt_draw"] == 2
 
 
 @pytest.mark.slow  # eight trainings (31 s); rq2's adaptation runs end to end above, aligned rq1 below
@@ -189,9 +195,13 @@ def test_bad_input_is_refused_before_any_work(tmp_path, capsys, argv, message):
     assert not (tmp_path / "never").exists()
 
 
-@pytest.mark.parametrize("command, argv", [(rq2, ["--shots", "-1"]), (aligned, ["--rq", "2", "--shots", "-1"])])
-def test_rq2_and_aligned_refuse_bad_shots_before_any_work(tmp_path, capsys, command, argv):
+@pytest.mark.parametrize("command, argv, message", [
+    (rq2, ["--shots", "-1"], "--shots must be 0 (no adaptation) or more"),
+    (aligned, ["--rq", "2", "--shots", "-1"], "--shots must be 0 (no adaptation) or more"),
+    (rq2, ["--adapt-draw", "100"], "--adapt-draw must be in 0-99, got 100"),
+])
+def test_rq2_and_aligned_refuse_bad_shots_and_draws_before_any_work(tmp_path, capsys, command, argv, message):
     with pytest.raises(SystemExit):
         command.main(["--env", "toy", *argv, "--run-dir", str(tmp_path / "x")])
-    assert "--shots must be 0 (no adaptation) or more" in capsys.readouterr().err
+    assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
