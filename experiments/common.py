@@ -229,7 +229,7 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
-    if getattr(args, "adapt_lr", None) is not None and not args.adapt_lr > 0:
+    if args.adapt_lr is not None and not args.adapt_lr > 0:
         raise UsageError(f"--adapt-lr must be a positive learning rate, got {args.adapt_lr}")
     for name in ("train_silence", "part_drop"):
         if not 0.0 <= getattr(args, name) <= 1.0:

@@ -48,6 +48,7 @@ def adapted_agents(ctx: Context, settings, shots, adapt_setting=None):
     """{(setting, n): adapted agent dir}; ``adapt_setting=None`` adapts with each agent's own language."""
     num = ctx.args.trajectories or ctx.sizes.rq2_pretrain_trajectories
     pretrain = ctx.datasets("rq2_pretrain", num, settings)
+    offset = ADAPT_SEED_OFFSET + DRAW_STRIDE * getattr(ctx.args, "adapt_draw", 0)  # aligned: draw 0
     out = {}
     for setting in settings:
         base = ctx.agent(f"rq2-pretrain-{setting}", pretrain[setting])
@@ -56,7 +57,6 @@ def adapted_agents(ctx: Context, settings, shots, adapt_setting=None):
                 out[(setting, 0)] = base
                 continue
             language = adapt_setting or setting
-            offset = ADAPT_SEED_OFFSET + DRAW_STRIDE * getattr(ctx.args, "adapt_draw", 0)  # aligned: draw 0
             adapt = ctx.datasets("rq2_adapt", n, [language], seed_offset=offset)[language]
             out[(setting, n)] = ctx.agent(f"rq2-{setting}-adapt{n}-{language}", adapt, init_from=base, adapt=True)
     return out, num

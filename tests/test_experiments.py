@@ -120,8 +120,7 @@ def test_rq2_lines_over_shots_and_adapt_lr_retrains_only_the_adapted_agent(tmp_p
     rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "3", "--settings", "none", *FAST,
              "--adapt-lr", "3e-4", "--adapt-draw", "2"])
     assert len(trained) == 1 and trained[0].name.startswith("rq2-none-adapt3-pool_hf-")
-    _, train_cfg, _, _, meta = load_agent(trained[0] / "checkpoints")
-    assert train_cfg.learning_rate == 3e-4
+    assert load_agent(trained[0] / "checkpoints")[1].learning_rate == 3e-4
     seeds = [json.loads(p.read_text())["trajectory_seeds"] for p in (tmp_path / "data").glob("*rq2_adapt-n3-*/pool_hf/meta.json")]
     assert sorted(min(s) >= 2_020_000 for s in seeds) == [False, True]  # draw 0 (above) and draw 2
     saved = json.loads((tmp_path / "results.json").read_text())

@@ -188,11 +188,11 @@ def test_part_drop_keeps_one_part_of_a_fraction_p_of_h_f_steps_seeded_and_alike_
         toy_trajectories, encoder):
     p = 0.4
     # template sentences are fixed per template, so a step's H+F text is its H text, then its F text
-    h, f, hf = (_texts(build_dataset(toy_trajectories, "toy", s, encoder))
-                for s in ("template_h", "template_f", "template_hf"))
+    base = build_dataset(toy_trajectories, "toy", "template_hf", encoder)
+    h, f = (_texts(build_dataset(toy_trajectories, "toy", s, encoder)) for s in ("template_h", "template_f"))
     drop = build_dataset(toy_trajectories, "toy", "template_hf", encoder, part_drop=p)
     both = only_h = only_f = 0
-    for got, a, b, ab in zip(*(t for rows in (_texts(drop), h, f, hf) for t in [sum(rows, [])])):
+    for got, a, b, ab in zip(*(sum(rows, []) for rows in (_texts(drop), h, f, _texts(base)))):
         if not (a and b):  # one part said (the first step has no hindsight): nothing to drop
             assert got == ab
             continue
@@ -203,7 +203,6 @@ def test_part_drop_keeps_one_part_of_a_fraction_p_of_h_f_steps_seeded_and_alike_
     assert abs(only_h / (only_h + only_f) - 0.5) < 4 * np.sqrt(0.25 / (only_h + only_f))
     assert drop.meta["part_drop"] == p
     assert drop.meta["dropped_part_fraction"] == pytest.approx((only_h + only_f) / drop.valid.sum())
-    base = build_dataset(toy_trajectories, "toy", "template_hf", encoder)
     for field in ("states", "actions", "rewards", "valid", "task_ids"):
         np.testing.assert_array_equal(getattr(drop, field), getattr(base, field))
     # seeded, and the draws depend on neither the setting nor the pool: pool H+F drops as many steps
