@@ -50,6 +50,7 @@ def variant(results: dict) -> str:
 def rq1_table() -> list[str]:
     out = ["| environment | train silence | runs x episodes | " + " | ".join(LABELS[s] for s in ORDER["rq1"])
            + " | wall, peak RSS |", "|---" * (len(ORDER["rq1"]) + 4) + "|"]
+    seen = set()
     for folder in sorted(HERE.glob("rq1-*/results.json")):
         results, info = load(folder.parent.name)
         # under --voice-pool each setting has a row per wording: this table is the own test split's
@@ -59,8 +60,11 @@ def rq1_table() -> list[str]:
         runs = f"{rows['none']['runs']} x {rows['none']['episodes_per_run']}"
         best = max(rows.values(), key=lambda r: r["success_mean"])["setting"]
         cells = [("" if s not in rows else f"**{cell(rows[s])}**" if s == best else cell(rows[s])) for s in ORDER["rq1"]]
-        out.append(f"| {results['env']}{variant(results)} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
-                   + f" | {minutes(info['wall'])}, {info['rss']} |")
+        row = f"| {results['env']}{variant(results)} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
+        if row in seen:  # a later command that reused this run's agents and evaluations (e.g. its --voice-pool rerun)
+            continue
+        seen.add(row)
+        out.append(row + f" | {minutes(info['wall'])}, {info['rss']} |")
     return out
 
 
