@@ -1,6 +1,8 @@
 """The ALFWorld environment on real games of the sample: protocol, expert, flags, feedback rules on
 recorded steps, seeding, codec round trip. Steps cost about 0.1-0.4 s here, so these tests play a
 few of the smallest games; the per-task-type expert win rate is in test_alfworld_slow.py."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -203,6 +205,28 @@ def test_same_seed_same_episode(small_env, recorded):
     assert [s["next_info"]["hindsight"] for s in again] == [s["next_info"]["hindsight"] for s in recorded]
     for a, b in zip(again, recorded):
         np.testing.assert_array_equal(a["state"], b["state"])
+
+
+def planner_library_copies() -> int:
+    """Copies of fast-downward's library mapped into this process (each textworld env loads one)."""
+    with open("/proc/self/maps") as maps:
+        return len({line.split()[4] for line in maps if "libdownward" in line})  # inode: one per copy
+
+
+@pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="counts mapped libraries in /proc/self/maps")
+def test_a_closed_envs_textworld_is_reused_and_plays_the_same_episode(root, small_env, recorded):
+    first = AlfworldEnv(games=[g.path for g in small_env.games], data_root=root, expert_length="off")
+    first.reset(seed=0)
+    copies = planner_library_copies()
+    first.close()
+    second = AlfworldEnv(games=[g.path for g in small_env.games], data_root=root, expert_length="off")
+    again = play(second, SPEC.make_behaviour(noise=(0.3, 0.3)), seed=3, game=1)
+    assert planner_library_copies() == copies  # the second env loaded no copy of its own
+    assert [s["next_info"]["command"] for s in again] == [s["next_info"]["command"] for s in recorded]
+    assert [s["next_info"]["hindsight"] for s in again] == [s["next_info"]["hindsight"] for s in recorded]
+    for a, b in zip(again, recorded):
+        np.testing.assert_array_equal(a["state"], b["state"])
+    second.close()
 
 
 def test_seeds_select_games(small_env):

@@ -123,6 +123,15 @@ class _Expert:
         return command
 
 
+# TextWorld environments of closed AlfworldEnvs, for the next ones to reuse. Each textworld PDDL
+# environment loads its own copy of fast-downward's 33 MB shared library (from a temporary file it
+# then deletes) and nothing ever unloads it (``dlclose`` of it crashes at exit), so every
+# environment made held 4.4 MB of memory and 33 MB of disk until the process ended: an evaluation
+# makes its environments anew for each chunk of episodes, and ALFWorld's RQ2 at 5 x 20 (12 agents)
+# peaked at 8.45 GB. Reused, a process holds as many copies as it ever had environments open at once.
+_IDLE_TEXTWORLD: list = []
+
+
 def _close_game_files() -> None:
     """Make textworld's ``PddlEnv.load`` close the game file it reads (textworld 1.7 does
     ``json.load(open(path))``, leaving one open file per load, which ``check_env`` reports as a
@@ -270,11 +279,12 @@ class AlfworldEnv(gymnasium.Env):
         if playable != self._loaded_file:
             request = textworld.EnvInfos(won=True, admissible_commands=True, facts=True, feedback=True)
             with _keep_argv():
-                if self._textworld is None:
+                if self._textworld is None and not _IDLE_TEXTWORLD:
                     self._textworld = textworld.start(
                         str(playable), request, wrappers=[AlfredDemangler(shuffle=False), AlfredInfos]
                     )
-                else:
+                else:  # loading a game sets up the whole game state, as for consecutive games in one env
+                    self._textworld = self._textworld or _IDLE_TEXTWORLD.pop()
                     self._textworld.load(str(playable))
             self._loaded_file = playable
         return playable
@@ -531,5 +541,7 @@ class AlfworldEnv(gymnasium.Env):
     def close(self):
         if self._textworld is not None:
             self._textworld.close()
+            _IDLE_TEXTWORLD.append(self._textworld)  # see _IDLE_TEXTWORLD
             self._textworld = None
             self._loaded_file = None
+        self._episode_active = False
