@@ -45,8 +45,8 @@ def main(argv=None):
             env.close()
         del envs
         gc.collect()
-        print(f"round {round_}: {resident_mb():.0f} MB resident, "
-              f"{planner_library_copies()} copies of fast-downward's library mapped", flush=True)
+        copies = f", {planner_library_copies()} copies of fast-downward's library mapped" if args.env == "alfworld" else ""
+        print(f"round {round_}: {resident_mb():.0f} MB resident{copies}", flush=True)
 
 
 if __name__ == "__main__":
