@@ -37,11 +37,13 @@ def minutes(wall: str) -> str:
     return f"{seconds // 60} min {seconds % 60:02d} s"
 
 
-def variant(results: dict) -> str:
+def variant(results: dict, command: str = "") -> str:
     """", pad silence" and/or ", states not normalised" where a run used the official code's
     option (``--pad-language silence``, ``--state-norm none``, ``--part-drop P``), ", adapt lr X"
-    under ``--adapt-lr``; "" for the defaults."""
-    return "".join((", pad silence" if results.get("pad_language", "masked") != "masked" else "",
+    under ``--adapt-lr``, ", N trajectories" where its command set ``--trajectories``; "" for the
+    defaults."""
+    return "".join((f", {results['trajectories']:,} trajectories" if "--trajectories" in command.split() else "",
+                    ", pad silence" if results.get("pad_language", "masked") != "masked" else "",
                     ", states not normalised" if results.get("state_norm", "data") != "data" else "",
                     f", H+F part drop {results['part_drop']:g}" if results.get("part_drop") else "",
                     f", adapt lr {results['adapt_lr']:g}" if results.get("adapt_lr") is not None else ""))
@@ -55,12 +57,13 @@ def rq1_table() -> list[str]:
         results, info = load(folder.parent.name)
         # under --voice-pool each setting has a row per wording: this table is the own test split's
         rows = {r["setting"]: r for r in results["rows"] if r.get("wording", "own split") == "own split"}
-        if set(rows) != set(ORDER["rq1"]):  # a run of some settings only (a new-voice row): the voice table has it
-            continue
-        runs = f"{rows['none']['runs']} x {rows['none']['episodes_per_run']}"
+        if set(rows) != set(ORDER["rq1"]) and any("wording" in r for r in results["rows"]):
+            continue  # a new-voice run of some settings only: the voice table has it
+        first = next(iter(rows.values()))
+        runs = f"{first['runs']} x {first['episodes_per_run']}"
         best = max(rows.values(), key=lambda r: r["success_mean"])["setting"]
         cells = [("" if s not in rows else f"**{cell(rows[s])}**" if s == best else cell(rows[s])) for s in ORDER["rq1"]]
-        row = f"| {results['env']}{variant(results)} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
+        row = f"| {results['env']}{variant(results, info['command'])} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
         if row in seen:  # a later command that reused this run's agents and evaluations (e.g. its --voice-pool rerun)
             continue
         seen.add(row)
