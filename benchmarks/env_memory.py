@@ -2,8 +2,9 @@
 
     python benchmarks/env_memory.py --env alfworld --envs 10 --rounds 4
 
-Each round makes ``--envs`` environments, resets each once, closes them all and collects garbage,
-then prints the process's resident memory and (ALFWorld) how many copies of fast-downward's
+Each round makes ``--envs`` environments of the RQ1 task set as the evaluator does in its process
+(``SequentialEnvs`` with the evaluation's keyword arguments), resets each once, closes them all and
+collects garbage, then prints the process's resident memory and (ALFWorld) how many copies of fast-downward's
 library are mapped: memory that keeps growing from round to round is held by closed environments.
 """
 from __future__ import annotations
@@ -30,6 +31,8 @@ def planner_library_copies() -> int:
 
 def main(argv=None):
     from envs.registry import KNOWN_ENVS, get_spec
+    from envs.vector import SequentialEnvs
+    from experiments.common import EVAL_ENV_KWARGS
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="alfworld", help=f"one of: {', '.join(KNOWN_ENVS)}")
@@ -37,12 +40,11 @@ def main(argv=None):
     p.add_argument("--rounds", type=int, default=4)
     args = p.parse_args(argv)
     spec = get_spec(args.env)
+    env_kwargs = {**spec.tasks["rq1"].env_kwargs, **EVAL_ENV_KWARGS.get(args.env, {})}
     for round_ in range(args.rounds):
-        envs = [spec.make_env(split="eval") if args.env == "alfworld" else spec.make_env() for _ in range(args.envs)]
-        for i, env in enumerate(envs):
-            env.reset(seed=1_000_000 + i)
-        for env in envs:
-            env.close()
+        envs = SequentialEnvs(spec, args.envs, env_kwargs)
+        envs.reset([1_000_000 + i for i in range(args.envs)])
+        envs.close()
         del envs
         gc.collect()
         copies = f", {planner_library_copies()} copies of fast-downward's library mapped" if args.env == "alfworld" else ""
