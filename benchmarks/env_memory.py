@@ -24,11 +24,6 @@ def resident_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def planner_library_copies() -> int:
-    with open("/proc/self/maps") as maps:
-        return len({line.split()[4] for line in maps if "libdownward" in line})
-
-
 def main(argv=None):
     from envs.registry import KNOWN_ENVS, get_spec
     from envs.vector import SequentialEnvs
@@ -47,7 +42,11 @@ def main(argv=None):
         envs.close()
         del envs
         gc.collect()
-        copies = f", {planner_library_copies()} copies of fast-downward's library mapped" if args.env == "alfworld" else ""
+        copies = ""
+        if args.env == "alfworld":
+            from envs.alfworld.env import planner_library_copies
+
+            copies = f", {planner_library_copies()} copies of fast-downward's library mapped"
         print(f"round {round_}: {resident_mb():.0f} MB resident{copies}", flush=True)
 
 

@@ -12,7 +12,7 @@ pytest.importorskip("alfworld")
 import gymnasium  # noqa: E402
 
 from envs.alfworld import GYM_ID, SPEC, codec, data  # noqa: E402
-from envs.alfworld.env import AlfworldEnv  # noqa: E402
+from envs.alfworld.env import AlfworldEnv, planner_library_copies  # noqa: E402
 from envs.base import Feedback  # noqa: E402
 from envs.registry import get_spec  # noqa: E402
 
@@ -205,12 +205,6 @@ def test_same_seed_same_episode(small_env, recorded):
     assert [s["next_info"]["hindsight"] for s in again] == [s["next_info"]["hindsight"] for s in recorded]
     for a, b in zip(again, recorded):
         np.testing.assert_array_equal(a["state"], b["state"])
-
-
-def planner_library_copies() -> int:
-    """Copies of fast-downward's library mapped into this process (each textworld env loads one)."""
-    with open("/proc/self/maps") as maps:
-        return len({line.split()[4] for line in maps if "libdownward" in line})  # inode: one per copy
 
 
 @pytest.mark.skipif(not Path("/proc/self/maps").exists(), reason="counts mapped libraries in /proc/self/maps")

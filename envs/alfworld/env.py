@@ -132,6 +132,13 @@ class _Expert:
 _IDLE_TEXTWORLD: list = []
 
 
+def planner_library_copies() -> int:
+    """Copies of fast-downward's library mapped into this process (Linux ``/proc/self/maps``): one
+    per textworld environment ever loaded, unless reused through ``_IDLE_TEXTWORLD``."""
+    with open("/proc/self/maps") as maps:
+        return len({line.split()[4] for line in maps if "libdownward" in line})  # inode: one per copy
+
+
 def _close_game_files() -> None:
     """Make textworld's ``PddlEnv.load`` close the game file it reads (textworld 1.7 does
     ``json.load(open(path))``, leaving one open file per load, which ``check_env`` reports as a
