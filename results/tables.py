@@ -49,6 +49,13 @@ def variant(results: dict, command: str = "") -> str:
                     f", adapt lr {results['adapt_lr']:g}" if results.get("adapt_lr") is not None else ""))
 
 
+def env_label(results: dict) -> str:
+    """The environment, with " (S x E)" where the run used fewer than the paper's 5 seeds x 100
+    episodes (tables without a runs x episodes column)."""
+    runs, episodes = len(results["seeds"]), results["eval_episodes"]
+    return results["env"] + ("" if (runs, episodes) == (5, 100) else f" ({runs} x {episodes})")
+
+
 def rq1_table() -> list[str]:
     out = ["| environment | train silence | runs x episodes | " + " | ".join(LABELS[s] for s in ORDER["rq1"])
            + " | wall, peak RSS |", "|---" * (len(ORDER["rq1"]) + 4) + "|"]
@@ -95,7 +102,7 @@ def voice_table() -> list[str]:
         fraction = "undefined (no gain on the own split)" if pool["fraction"] is None else f"{pool['fraction']:.2f}"
         silence = results.get("train_silence", 0)
         rows.append(((results["env"], silence),
-                     f"| {results['env']} | {silence} | {pair(none['success_own'], none['success_voice'])} | "
+                     f"| {env_label(results)} | {silence} | {pair(none['success_own'], none['success_voice'])} | "
                      f"{pair(pool['success_own'], pool['success_voice'])} | {pair(pool['gain_own'], pool['gain_voice'])} | {fraction} |"))
     return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
 
@@ -121,7 +128,7 @@ def options_table() -> list[str]:
         own, voice = rob["success_own"], rob["success_voice"]
         silence = results.get("train_silence", 0)
         rows.append((results["env"], silence, label != default,
-                     f"| {results['env']} | {silence} | {label} | {own['mean']:.2f} ± {own['ci95']:.2f} "
+                     f"| {env_label(results)} | {silence} | {label} | {own['mean']:.2f} ± {own['ci95']:.2f} "
                      f"| {voice['mean']:.2f} ± {voice['ci95']:.2f} | {fraction} | {minutes(info['wall'])}, {info['rss']} |"))
     return out + [r[-1] for r in sorted(rows, key=lambda r: r[:3])]  # per environment and silence, the default first
 
