@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import hashlib
 import os
+import sys
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -39,6 +40,28 @@ def has_step(directory: str | os.PathLike, step: int) -> bool:
     """Whether ``directory`` holds the finished checkpoint of ``step`` (no Orbax call)."""
     step_dir = Path(directory) / str(int(step))
     return step_dir.is_dir() and all((step_dir / item).is_dir() for item in ("state", "stats", "meta"))
+
+
+def _is_closed_loop_callback(unraisable) -> bool:
+    return isinstance(unraisable.exc_value, RuntimeError) and str(unraisable.exc_value) == "Event loop is closed"
+
+
+def ignore_closed_loop_callbacks() -> None:
+    """After a failed restore, TensorStore reads of the checkpoint's other items can still finish
+    and schedule their callbacks on Orbax's event loop, closed by then; Python prints each as an
+    "Exception ignored ... Event loop is closed" traceback, at exit if not before (seen on a loaded
+    machine after the one-line error). The failure itself is reported as a ``CheckpointError``, so
+    from then on this process drops that one RuntimeError and passes every other one on."""
+    if getattr(sys.unraisablehook, "drops_closed_loop_callbacks", False):
+        return
+    previous = sys.unraisablehook
+
+    def hook(unraisable):
+        if not _is_closed_loop_callback(unraisable):
+            previous(unraisable)
+
+    hook.drops_closed_loop_callbacks = True
+    sys.unraisablehook = hook
 
 
 class Checkpointer:
@@ -73,6 +96,7 @@ class Checkpointer:
         try:
             return self.manager.restore(step, args=ocp.args.Composite(**items))
         except Exception as err:  # noqa: BLE001 - Orbax and TensorStore raise many types
+            ignore_closed_loop_callbacks()
             detail = " ".join(str(err).split())[:300]
             raise CheckpointError(
                 f"checkpoint step {step} cannot be read ({type(err).__name__}: {detail}) in {self.step_dir(step)}: "

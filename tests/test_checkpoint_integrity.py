@@ -3,6 +3,8 @@ refused with the folder to delete, the evaluator refuses non-finite outputs, and
 says so and keeps one metrics row per step."""
 import json
 import shutil
+import sys
+import types
 
 import jax
 import numpy as np
@@ -59,6 +61,27 @@ def test_flipped_bytes_are_refused_or_harmless(trained, tmp_path):
             np.testing.assert_array_equal(x, y)
         outcomes["equal"] += 1
     assert outcomes["refused"] > 0, outcomes
+
+
+def test_after_a_refused_restore_only_closed_loop_callbacks_are_dropped(trained, tmp_path, monkeypatch):
+    """A refused restore leaves TensorStore callbacks that may print "Event loop is closed"
+    tracebacks after the one-line error (seen in the fault-injection test on a loaded machine):
+    those, and only those, are dropped from then on."""
+    seen = []
+    monkeypatch.setattr(sys, "unraisablehook", seen.append)
+    agent = copy_of(trained, tmp_path)
+    manifest = sorted((agent / "checkpoints" / "20").rglob("manifest.ocdbt"))[0]
+    manifest.write_bytes(bytes(b ^ 0xFF for b in manifest.read_bytes()[:16]) + manifest.read_bytes()[16:])
+    with pytest.raises(CheckpointError, match="cannot be read"):
+        load_agent(agent / "checkpoints")
+
+    def unraisable(err):
+        return types.SimpleNamespace(exc_type=type(err), exc_value=err, exc_traceback=None, err_msg=None, object=None)
+
+    sys.unraisablehook(unraisable(RuntimeError("Event loop is closed")))
+    sys.unraisablehook(unraisable(RuntimeError("another failure")))
+    messages = [str(u.exc_value) for u in seen]
+    assert "another failure" in messages and "Event loop is closed" not in messages
 
 
 def test_checksum_mismatch_names_the_array_and_the_folder(trained, tmp_path):
