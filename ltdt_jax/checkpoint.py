@@ -9,6 +9,7 @@ evaluated (``CheckpointError``), and so are non-finite parameters.
 from __future__ import annotations
 
 import hashlib
+import logging
 import os
 import sys
 from pathlib import Path
@@ -46,12 +47,19 @@ def _is_closed_loop_callback(unraisable) -> bool:
     return isinstance(unraisable.exc_value, RuntimeError) and str(unraisable.exc_value) == "Event loop is closed"
 
 
-def ignore_closed_loop_callbacks() -> None:
-    """After a failed restore, TensorStore reads of the checkpoint's other items can still finish
-    and schedule their callbacks on Orbax's event loop, closed by then; Python prints each as an
-    "Exception ignored ... Event loop is closed" traceback, at exit if not before (seen on a loaded
-    machine after the one-line error). The failure itself is reported as a ``CheckpointError``, so
-    from then on this process drops that one RuntimeError and passes every other one on."""
+class _DropUnretrievedTaskErrors(logging.Filter):
+    def filter(self, record: logging.LogRecord) -> bool:
+        return not record.getMessage().startswith("Task exception was never retrieved")
+
+
+def quiet_failed_restore() -> None:
+    """After a failed restore, Orbax's reads of the checkpoint's other items can still finish:
+    their TensorStore callbacks land on Orbax's event loop, closed by then (Python prints "Exception
+    ignored ... Event loop is closed"), and their own failures, never retrieved, are logged by
+    asyncio with a traceback when the tasks are collected, at exit if not before (both seen after
+    the one-line error, in the fault-injection test). The failure is reported as a
+    ``CheckpointError``, so from then on this process drops those two and passes every other
+    unraisable error and asyncio record on."""
     if getattr(sys.unraisablehook, "drops_closed_loop_callbacks", False):
         return
     previous = sys.unraisablehook
@@ -62,6 +70,7 @@ def ignore_closed_loop_callbacks() -> None:
 
     hook.drops_closed_loop_callbacks = True
     sys.unraisablehook = hook
+    logging.getLogger("asyncio").addFilter(_DropUnretrievedTaskErrors())
 
 
 class Checkpointer:
@@ -96,7 +105,7 @@ class Checkpointer:
         try:
             return self.manager.restore(step, args=ocp.args.Composite(**items))
         except Exception as err:  # noqa: BLE001 - Orbax and TensorStore raise many types
-            ignore_closed_loop_callbacks()
+            quiet_failed_restore()
             detail = " ".join(str(err).split())[:300]
             raise CheckpointError(
                 f"checkpoint step {step} cannot be read ({type(err).__name__}: {detail}) in {self.step_dir(step)}: "

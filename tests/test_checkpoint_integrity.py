@@ -2,6 +2,7 @@
 refused with the folder to delete, the evaluator refuses non-finite outputs, and a resumed run
 says so and keeps one metrics row per step."""
 import json
+import logging
 import shutil
 import sys
 import types
@@ -63,10 +64,10 @@ def test_flipped_bytes_are_refused_or_harmless(trained, tmp_path):
     assert outcomes["refused"] > 0, outcomes
 
 
-def test_after_a_refused_restore_only_closed_loop_callbacks_are_dropped(trained, tmp_path, monkeypatch):
-    """A refused restore leaves TensorStore callbacks that may print "Event loop is closed"
-    tracebacks after the one-line error (seen in the fault-injection test on a loaded machine):
-    those, and only those, are dropped from then on."""
+def test_after_a_refused_restore_only_its_leftover_reads_are_quieted(trained, tmp_path, monkeypatch):
+    """A refused restore leaves reads in flight that may print "Event loop is closed" and "Task
+    exception was never retrieved" tracebacks after the one-line error (seen in the
+    fault-injection test): those, and only those, are dropped from then on."""
     seen = []
     monkeypatch.setattr(sys, "unraisablehook", seen.append)
     agent = copy_of(trained, tmp_path)
@@ -82,6 +83,16 @@ def test_after_a_refused_restore_only_closed_loop_callbacks_are_dropped(trained,
     sys.unraisablehook(unraisable(RuntimeError("another failure")))
     messages = [str(u.exc_value) for u in seen]
     assert "another failure" in messages and "Event loop is closed" not in messages
+    records = []
+    handler = logging.Handler()
+    handler.emit = records.append
+    logging.getLogger("asyncio").addHandler(handler)
+    try:
+        logging.getLogger("asyncio").error("Task exception was never retrieved\nfuture: <Task finished>")
+        logging.getLogger("asyncio").error("another asyncio error")
+    finally:
+        logging.getLogger("asyncio").removeHandler(handler)
+    assert [r.getMessage() for r in records] == ["another asyncio error"]
 
 
 def test_checksum_mismatch_names_the_array_and_the_folder(trained, tmp_path):
