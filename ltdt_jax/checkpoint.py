@@ -60,6 +60,9 @@ def quiet_failed_restore() -> None:
     the one-line error, in the fault-injection test). The failure is reported as a
     ``CheckpointError``, so from then on this process drops those two and passes every other
     unraisable error and asyncio record on."""
+    asyncio_log = logging.getLogger("asyncio")
+    if not any(isinstance(f, _DropUnretrievedTaskErrors) for f in asyncio_log.filters):
+        asyncio_log.addFilter(_DropUnretrievedTaskErrors())
     if getattr(sys.unraisablehook, "drops_closed_loop_callbacks", False):
         return
     previous = sys.unraisablehook
@@ -70,7 +73,6 @@ def quiet_failed_restore() -> None:
 
     hook.drops_closed_loop_callbacks = True
     sys.unraisablehook = hook
-    logging.getLogger("asyncio").addFilter(_DropUnretrievedTaskErrors())
 
 
 class Checkpointer:
