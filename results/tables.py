@@ -150,7 +150,7 @@ def difficulty_table() -> list[str]:
         else:  # the vertex lies outside the observed difficulties: monotone over them
             rising = (vertex >= max(xs)) == (a < 0)
             shape = f"{'rising' if rising else 'falling'} throughout ({kind}, vertex at {vertex:.2f})"
-        out.append(f"| {results['env']} | {results.get('train_silence', 0)} | {results['configurations']} "
+        out.append(f"| {env_label(results)} | {results.get('train_silence', 0)} | {results['configurations']} "
                    f"({results.get('configurations_without_expert_length', 0)}; --configuration {results.get('configuration', 'label')}) "
                    f"| {a:+.2f} x^2 {b:+.2f} x {c:+.2f} | {shape} | {minutes(info['wall'])}, {info['rss']} |")
     return out
