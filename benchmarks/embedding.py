@@ -1,11 +1,15 @@
 """Sentence-embedding throughput, cold and cached.
 
-    python benchmarks/embedding.py [--sentences 2000] [--model all-MiniLM-L6-v2] [--batch-size 256] [--threads N]
+    python benchmarks/embedding.py [--sentences 2000] [--model all-MiniLM-L6-v2] [--batch-size 256]
+        [--model-batch-size 32] [--pools] [--threads N]
 
 Prints sentences/s for: the model load; a cold encode (empty cache, model loaded); a cached
 encode by a fresh encoder on the same cache file (the SQLite path of a new run); a repeat by
 the same encoder (its in-memory memo); and an evaluator-like pattern, batches of 64 sentences
 per step of which a few are new. The cache is a temporary file, so the user's cache is untouched.
+``--pools`` takes the sentences from the shipped paraphrase pools instead, half of them single
+sentences and half a hindsight and a foresight joined, as a teacher's H+F feedback is (mixed
+lengths, which is where the forward pass size matters).
 """
 from __future__ import annotations
 
@@ -38,6 +42,33 @@ def sentences(n: int) -> list[str]:
     return out[:n]
 
 
+def pool_sentences(n: int, seed: int = 0) -> list[str]:
+    """``n`` distinct sentences from the shipped pools: single ones and joined pairs, half each."""
+    import json
+    import random
+
+    found: list[str] = []
+
+    def walk(x) -> None:
+        if isinstance(x, str):
+            found.append(x.replace("{", "").replace("}", ""))
+        elif isinstance(x, dict):
+            for v in x.values():
+                walk(v)
+        elif isinstance(x, list):
+            for v in x:
+                walk(v)
+
+    root = Path(__file__).resolve().parents[1] / "envs"
+    for env in ("alfworld", "homegrid", "messenger", "metaworld"):
+        walk(json.loads((root / env / "pool.json").read_text()))
+    rng, out = random.Random(seed), {}
+    while len(out) < n:
+        text = rng.choice(found) if rng.random() < 0.5 else f"{rng.choice(found)} {rng.choice(found)}"
+        out[text] = None
+    return list(out)
+
+
 def rate(n: int, seconds: float) -> str:
     return f"{n / seconds:>12,.0f} sentences/s  ({seconds * 1e3:8.1f} ms for {n})"
 
@@ -46,15 +77,20 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--sentences", type=int, default=2000)
     parser.add_argument("--model", default=DEFAULT_MODEL)
-    parser.add_argument("--batch-size", type=int, default=256)
+    parser.add_argument("--batch-size", type=int, default=256, help="sentences per model call")
+    parser.add_argument("--model-batch-size", type=int, default=None,
+                        help="sentences per forward pass (default: the encoder's)")
+    parser.add_argument("--pools", action="store_true", help="sentences from the shipped pools (see above)")
     parser.add_argument("--threads", type=int, default=0, help="torch CPU threads (0: torch's default)")
     args = parser.parse_args()
-    texts = sentences(args.sentences)
+    make = pool_sentences if args.pools else sentences
+    texts = make(args.sentences)
     assert len(set(texts)) == len(texts)
+    pass_size = {} if args.model_batch_size is None else {"model_batch_size": args.model_batch_size}
 
     with tempfile.TemporaryDirectory() as tmp:
         cache = Path(tmp) / "embeddings.sqlite"
-        encoder = SentenceEncoder(args.model, cache_path=cache, batch_size=args.batch_size)
+        encoder = SentenceEncoder(args.model, cache_path=cache, batch_size=args.batch_size, **pass_size)
         start = time.perf_counter()
         _ = encoder.model
         load = time.perf_counter() - start
@@ -63,7 +99,9 @@ def main() -> None:
         model = encoder.model
         device = getattr(model, "device", "?")
         print(f"model {encoder.model_id} ({encoder.dim} dims) on {device}; torch threads: "
-              f"{__import__('torch').get_num_threads()}; CPUs: {os.cpu_count()}")
+              f"{__import__('torch').get_num_threads()}; CPUs: {os.cpu_count()}; sentences per forward "
+              f"pass: {getattr(encoder, 'model_batch_size', args.batch_size)}; mean length "
+              f"{np.mean([len(t) for t in texts]):.0f} characters")
         print(f"model load:            {load:8.2f} s")
 
         start = time.perf_counter()
@@ -83,7 +121,7 @@ def main() -> None:
         # Evaluator-like: 64 environments per step, one batch per step; ~5% of sentences are new.
         steps, per_step = 100, 64
         rng = np.random.default_rng(0)
-        novel = iter(sentences(args.sentences + steps * per_step)[args.sentences:])
+        novel = iter(make(args.sentences + steps * per_step)[args.sentences:])
         batches = []
         for _ in range(steps):
             batch = [texts[i] for i in rng.integers(len(texts), size=per_step)]

@@ -255,7 +255,11 @@ class SentenceEncoder:
       empty: the vector for the empty sentence "" (no feedback): ``"encoder"``, the model's own
         embedding of "" (what the official code does), or ``"zero"``, a zero vector. Record it
         in dataset metadata (``metadata``).
-      batch_size: sentences per model call.
+      batch_size: sentences per model call (the unit the cache is written in and the progress
+        bar counts).
+      model_batch_size: sentences per forward pass inside a call, each pass padded to its
+        longest sentence. 32 (sentence-transformers' own default) embeds our mixed short and
+        joined sentences about 2x as fast as one pass of 256 on CPU (benchmarks/README.md, H).
       progress: show a progress bar while embedding cache misses.
 
     Attributes:
@@ -272,15 +276,18 @@ class SentenceEncoder:
         empty: str = "encoder",
         batch_size: int = 256,
         progress: bool = False,
+        model_batch_size: int = 32,
     ):
         if empty not in EMPTY_MODES:
             raise ValueError(f"empty={empty!r} is not known; use one of {EMPTY_MODES}")
-        if int(batch_size) < 1:
-            raise ValueError(f"batch_size must be a positive integer, got {batch_size!r}")
+        for name, value in (("batch_size", batch_size), ("model_batch_size", model_batch_size)):
+            if int(value) < 1:
+                raise ValueError(f"{name} must be a positive integer, got {value!r}")
         self.model_name = os.fspath(model)
         self._load_target, self.model_id = resolve_model(model)
         self.empty = empty
         self.batch_size = int(batch_size)
+        self.model_batch_size = int(model_batch_size)
         self.progress = progress
         if cache_path is None:
             cache_path = default_cache_dir() / "embeddings.sqlite"
@@ -358,7 +365,9 @@ class SentenceEncoder:
     # -- encoding -----------------------------------------------------------------------------
 
     def _run_model(self, texts: list[str]) -> Iterable[tuple[list[str], np.ndarray]]:
-        """Embed ``texts`` in batches, yielding (batch, vectors) so each batch is cached at once."""
+        """Embed ``texts`` in batches, yielding (batch, vectors) so each batch is cached at once.
+        The texts go in order of length, so each forward pass pads its sentences to a similar one."""
+        texts = sorted(texts, key=len)
         batches = range(0, len(texts), self.batch_size)
         if self.progress:
             from tqdm.auto import tqdm
@@ -367,7 +376,7 @@ class SentenceEncoder:
         for start in batches:
             batch = texts[start : start + self.batch_size]
             vectors = self.model.encode(
-                batch, batch_size=self.batch_size, show_progress_bar=False, convert_to_numpy=True
+                batch, batch_size=self.model_batch_size, show_progress_bar=False, convert_to_numpy=True
             )
             self.model_calls += 1
             self.model_sentences += len(batch)

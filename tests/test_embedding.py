@@ -26,6 +26,7 @@ class FakeModel:
 
     def encode(self, batch, **kwargs):
         self.batches.append(list(batch))
+        self.pass_sizes = getattr(self, "pass_sizes", []) + [kwargs["batch_size"]]
         return np.stack([self.vector(t) for t in batch])
 
     @classmethod
@@ -76,6 +77,8 @@ def test_bad_arguments(tmp_path):
         encoder.encode("one sentence")
     with pytest.raises(TypeError, match=r"texts\[1\] is NoneType"):
         encoder.encode(["a", None])
+    with pytest.raises(ValueError, match="model_batch_size must be a positive integer, got 0"):
+        SentenceEncoder(model_batch_size=0, cache_path=":memory:")
     with pytest.raises(ValueError, match="combine='sum'"):
         encoder.encode_parts([("a", "b")], combine="sum")
 
@@ -86,7 +89,9 @@ def test_deduplicates_batches_and_caches(tmp_path):
     texts = ["go left", "go right", "go left", "stop", "wait", "go up", "stop"]
     out = encoder.encode(texts)
     assert out.shape == (7, 8) and out.dtype == np.float32
-    assert encoder.fake.batches == [["go left", "go right", "stop"], ["wait", "go up"]]  # unique, batched
+    # unique, in order of length (each forward pass pads to a similar length), batched
+    assert encoder.fake.batches == [["stop", "wait", "go up"], ["go left", "go right"]]
+    assert encoder.fake.pass_sizes == [32, 32]  # sentences per forward pass: model_batch_size
     np.testing.assert_array_equal(out[0], out[2])
     np.testing.assert_array_equal(out[1], FakeModel.vector("go right"))
     # The same instance: answered from memory, no model call.
@@ -223,6 +228,21 @@ def test_minilm_second_encode_makes_no_model_call(minilm):
     fresh = SentenceEncoder(cache_path=minilm.cache.path)  # another run on the same cache
     np.testing.assert_array_equal(fresh.encode(texts), first)
     assert fresh._model is None and fresh.model_calls == 0
+
+
+def test_minilm_vectors_do_not_depend_on_the_forward_pass_size(minilm):
+    # Short and joined sentences mixed, as a teacher's are: padding them together changes nothing
+    # beyond float rounding, so the pass size (model_batch_size) is a speed setting only.
+    texts = [f"Go {d}." for d in ("up", "down", "left")] + [
+        f"You stepped {d} when the goal was the other way. Now head {e} past the {o} to reach it."
+        for d, e, o in (("up", "left", "ghost"), ("down", "right", "wall"), ("left", "up", "door"))]
+    vectors = {}
+    for size in (1, 2, 256):
+        encoder = SentenceEncoder(cache_path=":memory:", model_batch_size=size)
+        encoder._model, encoder._dim = minilm.model, minilm.dim  # the loaded model, not a second load
+        vectors[size] = encoder.encode(texts)
+    np.testing.assert_allclose(vectors[2], vectors[1], atol=1e-5)
+    np.testing.assert_allclose(vectors[256], vectors[1], atol=1e-5)
 
 
 def test_minilm_empty_and_parts(minilm):
