@@ -293,17 +293,21 @@ def test_behaviour_policy_perturbs_with_admissible_non_expert_actions(recorded):
 
 
 _PLAY_SCRIPT = """
-import json, sys
+import json, random, sys
 from envs.alfworld.env import AlfworldEnv
-from envs.alfworld import speedups
+from envs.alfworld import codec, speedups
 env = AlfworldEnv(games=[sys.argv[1]], data_root=sys.argv[2], expert_length="off")
 out = {"speedups": speedups.install(), "steps": []}
 for seed in (0, 1):  # the second reset of the game is the one the translation cache serves
     state, info = env.reset(seed=seed)
-    for _ in range(6):
+    rng = random.Random(seed)
+    for t in range(8):
         facts = sorted(str(f) for f in env._state["facts"])
-        out["steps"].append([info["observation_text"], info["admissible_commands"], facts, state.tolist()])
-        state, reward, terminated, truncated, info = env.step(info["expert_action"])
+        out["steps"].append([info["observation_text"], info["admissible_commands"], facts, state.tolist(),
+                             info["expert_action"].tolist()])
+        # the expert's command, and every third step another admissible one (a detour to recover from)
+        command = codec.encode_command(rng.choice(info["admissible_commands"])) if t % 3 == 1 else info["expert_action"]
+        state, reward, terminated, truncated, info = env.step(command)
         if terminated:
             break
 print(json.dumps(out))

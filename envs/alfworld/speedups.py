@@ -21,6 +21,15 @@ same commands with and without these and compares every observation, command lis
   the two dicts are ever changed (``textgen.query`` adds to them), their values are only read,
   so the dicts are now copied and their values shared.
 
+- the copies of parsed templates (above, and of a grammar rule's right-hand side in
+  ``ContextSensitiveGrammar.replace``): ``copy.deepcopy`` of the symbol trees, 10% of an ALFWorld
+  step after the caches above (cProfile, benchmarks/README.md part H); now a copy that knows the
+  tree: each symbol and the symbols it holds are copied, their strings shared (immutable), their
+  contexts copied as deepcopy did.
+- ``BasePolicy.remove_num_ids`` of ALFWorld's hand-coded expert: strips the digits of every fact
+  and admissible command at every step, character by character (11% of a step); now memoised
+  per string (it is a pure function of it).
+
 Together: ``reset`` of a game already seen ~10x faster, ``step`` ~3x faster. Set the environment
 variable ``LTDT_ALFWORLD_SPEEDUPS=0`` to run textworld unmodified.
 """
@@ -86,16 +95,23 @@ def install() -> bool:
     parse_and_convert = textgen._parse_and_convert
     parsed: dict = {}
 
-    def cached_parse_and_convert(text, *args, **kwargs):
-        key = (text, args, tuple(sorted(kwargs.items())))
-        if key not in parsed:
-            parsed[key] = parse_and_convert(text, *args, **kwargs)
-        return copy.deepcopy(parsed[key])
+    def copy_symbols(tree):
+        """``copy.deepcopy`` of a parsed template (a list of symbols, or one), by its structure: a
+        symbol's nested symbols (a list's item, a condition's expression) are copied with it."""
+        if isinstance(tree, list):
+            return [copy_symbols(item) for item in tree]
+        if not isinstance(tree, textgen.Symbol):
+            return copy.deepcopy(tree)
+        new = copy.copy(tree)
+        for name, value in vars(tree).items():
+            if not isinstance(value, str):  # strings are shared, as deepcopy shares them
+                setattr(new, name, copy_symbols(value))
+        return new
 
     def symbol_copy(self, context):
         saved, self.context = self.context, {}
         try:
-            new = copy.deepcopy(self)
+            new = copy_symbols(self)
         finally:
             self.context = saved
         new.context = textgen.copy_context(context)
@@ -113,8 +129,32 @@ def install() -> bool:
             queries[expr] = parse_query(cls, expr)
         return queries[expr]
 
+    def cached_parse_and_convert(text, *args, **kwargs):
+        key = (text, args, tuple(sorted(kwargs.items())))
+        if key not in parsed:
+            parsed[key] = parse_and_convert(text, *args, **kwargs)
+        return copy_symbols(parsed[key])
+
+    grammar_module_deepcopy = textgen.deepcopy
+
+    def grammar_deepcopy(value, memo=None):
+        # textgen's own deepcopy calls: a rule's right-hand side (a list of symbols) in replace()
+        if memo is None and isinstance(value, list) and all(isinstance(v, textgen.Symbol) for v in value):
+            return copy_symbols(value)
+        return grammar_module_deepcopy(value, memo)
+
+    from alfworld.agents.expert.handcoded_expert import BasePolicy
+
+    strip_digits = BasePolicy.remove_num_ids
+
+    @functools.lru_cache(maxsize=1 << 17)
+    def remove_num_ids(text):
+        return strip_digits(None, text)
+
     fast_downward.pddl2sas = pddl2sas
     textgen._parse_and_convert = cached_parse_and_convert
+    textgen.deepcopy = grammar_deepcopy
+    BasePolicy.remove_num_ids = lambda self, text: remove_num_ids(text)
     textgen.Symbol.copy = symbol_copy
     textgen.copy_context = copy_context
     Rule.parse_conjunctive_query = classmethod(cached_parse_query)
