@@ -9,7 +9,8 @@ the same encoder (its in-memory memo); and an evaluator-like pattern, batches of
 per step of which a few are new. The cache is a temporary file, so the user's cache is untouched.
 ``--pools`` takes the sentences from the shipped paraphrase pools instead, half of them single
 sentences and half a hindsight and a foresight joined, as a teacher's H+F feedback is (mixed
-lengths, which is where the forward pass size matters).
+lengths, which is where the forward pass size matters), and adds a last pattern, an ALFWorld
+chunk's teacher: 20 calls of 125 new joined sentences (over 60 characters) each.
 """
 from __future__ import annotations
 
@@ -135,6 +136,13 @@ def main() -> None:
         seconds = time.perf_counter() - start
         print(f"eval-like ({steps} steps x {per_step}, ~5% new, {encoder.model_calls - calls} model calls):",
               rate(steps * per_step, seconds))
+
+        if args.pools:  # 125 environments of an evaluation chunk, each with a new joined H+F sentence
+            joined = [t for t in pool_sentences(6000, seed=1) if len(t) > 60][:2500]
+            start = time.perf_counter()
+            for i in range(20):
+                encoder.encode(joined[i * 125:(i + 1) * 125])
+            print("chunk-like (20 calls x 125 new joined sentences):", rate(2500, time.perf_counter() - start))
 
 
 if __name__ == "__main__":
