@@ -29,6 +29,10 @@ same commands with and without these and compares every observation, command lis
 - ``BasePolicy.remove_num_ids`` of ALFWorld's hand-coded expert: strips the digits of every fact
   and admissible command at every step, character by character (11% of a step); now memoised
   per string (it is a pure function of it).
+- ``PddlEnv._get_human_readable_fact``: a new Proposition for every fact at every step (13% of a
+  step in py-spy); now memoised per fact for the loaded game's entity infos (Propositions are
+  immutable). textgen's ``check_flag`` (its debug switches, an ``os.environ`` read for every
+  symbol derived, 4%) is read once per flag.
 
 Together: ``reset`` of a game already seen ~10x faster, ``step`` ~3x faster. Set the environment
 variable ``LTDT_ALFWORLD_SPEEDUPS=0`` to run textworld unmodified.
@@ -102,10 +106,9 @@ def install() -> bool:
             return [copy_symbols(item) for item in tree]
         if not isinstance(tree, textgen.Symbol):
             return copy.deepcopy(tree)
-        new = copy.copy(tree)
-        for name, value in vars(tree).items():
-            if not isinstance(value, str):  # strings are shared, as deepcopy shares them
-                setattr(new, name, copy_symbols(value))
+        new = object.__new__(type(tree))
+        new.__dict__ = {name: value if isinstance(value, str) else copy_symbols(value)  # strings shared,
+                        for name, value in tree.__dict__.items()}  # as deepcopy shares them
         return new
 
     def symbol_copy(self, context):
@@ -151,7 +154,25 @@ def install() -> bool:
     def remove_num_ids(text):
         return strip_digits(None, text)
 
+    from textworld.envs.pddl.pddl import PddlEnv
+
+    readable_fact = PddlEnv._get_human_readable_fact
+
+    def cached_readable_fact(self, fact):
+        # a pure function of the fact and the game's entity infos (made anew when a game loads)
+        entity_infos, known = self.__dict__.get("_ltdt_readable_facts", (None, None))
+        if entity_infos is not self._entity_infos:
+            entity_infos, known = self._entity_infos, {}
+            self._ltdt_readable_facts = (entity_infos, known)
+        if fact not in known:
+            known[fact] = readable_fact(self, fact)
+        return known[fact]
+
+    flag = functools.lru_cache(maxsize=None)(textgen.check_flag)  # debug flags, read per symbol derived
+
     fast_downward.pddl2sas = pddl2sas
+    PddlEnv._get_human_readable_fact = cached_readable_fact
+    textgen.check_flag = flag
     textgen._parse_and_convert = cached_parse_and_convert
     textgen.deepcopy = grammar_deepcopy
     BasePolicy.remove_num_ids = lambda self, text: remove_num_ids(text)
