@@ -335,6 +335,19 @@ def test_speedups_change_no_observation_command_or_fact(root, tmp_path):
     assert results["plain"]["steps"] == results["cold"]["steps"] == results["warm"]["steps"]
 
 
+def test_the_proposition_sort_key_orders_as_propositions_do():
+    from textworld.logic import Proposition, Variable
+
+    from envs.alfworld.speedups import proposition_key
+
+    rng = np.random.default_rng(5)
+    names, types = ["at", "in", "on", "holds"], ["r", "o", "agent", "obj2"]
+    props = {Proposition(str(rng.choice(names)), [Variable(f"v{rng.integers(4)}", str(rng.choice(types)))
+                                                 for _ in range(rng.integers(0, 4))]) for _ in range(400)}
+    assert len(props) > 100
+    assert sorted(props, key=proposition_key) == sorted(props)  # the second by Proposition.__lt__
+
+
 def test_argv_survives_the_pddl_translator(root):
     import sys
 

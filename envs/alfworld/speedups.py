@@ -29,6 +29,9 @@ same commands with and without these and compares every observation, command lis
 - ``BasePolicy.remove_num_ids`` of ALFWorld's hand-coded expert: strips the digits of every fact
   and admissible command at every step, character by character (11% of a step); now memoised
   per string (it is a pure function of it).
+- ``sorted`` in ``textworld.logic``: its queries sort the facts of a signature for every
+  condition of every template at every step, by Python-level ``__lt__`` calls (about a third of
+  what is left); a list of Propositions is now sorted by ``proposition_key``, the same order.
 - ``PddlEnv._get_human_readable_fact``: a new Proposition for every fact at every step (13% of a
   step in py-spy); now memoised per fact for the loaded game's entity infos (Propositions are
   immutable). textgen's ``check_flag`` (its debug switches, an ``os.environ`` read for every
@@ -58,6 +61,12 @@ def _version(distribution: str) -> str:
         return metadata.version(distribution)
     except metadata.PackageNotFoundError:
         return "unknown"
+
+
+def proposition_key(prop) -> tuple:
+    """A sort key that orders textworld Propositions exactly as they order themselves:
+    ``Proposition.__lt__`` compares (name, arguments), and a Variable compares (name, type)."""
+    return prop.name, tuple((var.name, var.type) for var in prop.arguments)
 
 
 def enabled() -> bool:
@@ -170,9 +179,22 @@ def install() -> bool:
 
     flag = functools.lru_cache(maxsize=None)(textgen.check_flag)  # debug flags, read per symbol derived
 
+    import builtins
+
+    import textworld.logic as logic
+
+    def logic_sorted(iterable, *, key=None, reverse=False):
+        # textworld.logic's own sorted(): the facts of a signature, for every query of every
+        # template at every step; sorted by a key here instead of by Python-level comparisons
+        items = list(iterable)
+        if key is None and all(type(item) is logic.Proposition for item in items):
+            key = proposition_key
+        return builtins.sorted(items, key=key, reverse=reverse)
+
     fast_downward.pddl2sas = pddl2sas
     PddlEnv._get_human_readable_fact = cached_readable_fact
     textgen.check_flag = flag
+    logic.sorted = logic_sorted
     textgen._parse_and_convert = cached_parse_and_convert
     textgen.deepcopy = grammar_deepcopy
     BasePolicy.remove_num_ids = lambda self, text: remove_num_ids(text)
