@@ -37,7 +37,8 @@ same commands with and without these and compares every observation, command lis
   immutable). textgen's ``check_flag`` (its debug switches, an ``os.environ`` read for every
   symbol derived, 4%) is read once per flag.
 
-Together: ``reset`` of a game already seen ~10x faster, ``step`` ~3x faster. Set the environment
+Together: ``reset`` of a game already seen ~10x faster, ``step`` ~3x faster, and the last five
+1.5x more (benchmarks/README.md part H). Set the environment
 variable ``LTDT_ALFWORLD_SPEEDUPS=0`` to run textworld unmodified.
 """
 from __future__ import annotations
