@@ -1048,16 +1048,6 @@ def main_guard(run: Callable[[Sequence[str] | None], Any], argv=None):
 
             traceback.print_exc()
         print(f"error: {one_line(err)}", file=sys.stderr)
-        from ltdt_jax.errors import CheckpointError
-
-        if isinstance(err, CheckpointError) and argv is None:
-            # From the command line: Orbax's reads of a refused checkpoint may still be in flight,
-            # and at interpreter exit they print tracebacks after this one line (seen in the
-            # fault-injection test; ltdt_jax.checkpoint.quiet_failed_restore); nothing is left to
-            # write, so leave without the interpreter's shutdown. Called from Python, it raises.
-            sys.stdout.flush()
-            sys.stderr.flush()
-            os._exit(code)
         raise SystemExit(code)
 
 

@@ -2,13 +2,16 @@
 configs together, so that evaluation needs nothing but the checkpoint directory.
 
 Orbax writes each step into a temporary directory and renames it when complete, so a run killed
-mid-save keeps its previous checkpoint. Each step's ``meta`` also holds a SHA-256 of every array of
-the train state, verified on restore: a damaged file is refused with the path to delete, never
-evaluated (``CheckpointError``), and so are non-finite parameters.
+mid-save keeps its previous checkpoint. Each finished step also holds ``files.sha256.json``, the
+SHA-256 of every file Orbax wrote for it, checked before Orbax reads any of them, and its ``meta``
+a SHA-256 of every array of the train state, checked after: a damaged file is refused with its
+name and the folder to delete, never evaluated (``CheckpointError``), and so are non-finite
+parameters.
 """
 from __future__ import annotations
 
 import hashlib
+import json
 import logging
 import os
 import sys
@@ -35,6 +38,16 @@ def array_checksums(tree: Any) -> dict[str, str] | None:
         x = np.ascontiguousarray(np.asarray(leaf))
         out[jax.tree_util.keystr(path)] = hashlib.sha256(f"{x.dtype}{x.shape}".encode() + x.tobytes()).hexdigest()
     return out
+
+
+FILES_MANIFEST = "files.sha256.json"
+
+
+def file_digests(step_dir: Path) -> dict[str, str]:
+    """{path relative to ``step_dir``: SHA-256 of its bytes} of every file of a checkpoint step
+    but the manifest itself."""
+    return {str(p.relative_to(step_dir)): hashlib.sha256(p.read_bytes()).hexdigest()
+            for p in sorted(step_dir.rglob("*")) if p.is_file() and p.name != FILES_MANIFEST}
 
 
 def has_step(directory: str | os.PathLike, step: int) -> bool:
@@ -82,6 +95,7 @@ class Checkpointer:
         self.directory = Path(directory).absolute()
         options = ocp.CheckpointManagerOptions(max_to_keep=max_to_keep, create=True)
         self.manager = ocp.CheckpointManager(self.directory, options=options)
+        self._verified: set[int] = set()
 
     def latest_step(self) -> int | None:
         return self.manager.latest_step()
@@ -101,11 +115,46 @@ class Checkpointer:
             ),
         )
         self.manager.wait_until_finished()
+        if jax.process_count() == 1:  # with several processes, other hosts' files may not be here yet
+            step_dir = self.step_dir(step)
+            tmp = step_dir / (FILES_MANIFEST + ".tmp")
+            tmp.write_text(json.dumps(file_digests(step_dir), indent=0, sort_keys=True))
+            os.replace(tmp, step_dir / FILES_MANIFEST)
+            self._verified.add(int(step))
+
+    def verify_files(self, step: int) -> None:
+        """Check every file of ``step`` against its ``files.sha256.json`` before Orbax reads any:
+        a damaged or missing file is refused by name, with no read of the step left in flight. A
+        step without the manifest (written before it existed, or killed between Orbax's save and
+        the manifest) is read as it is, its arrays still checked against their checksums."""
+        step = int(step)
+        step_dir = self.step_dir(step)
+        manifest = step_dir / FILES_MANIFEST
+        if step in self._verified or not manifest.is_file():
+            return
+        fix = "delete that folder (an earlier step, if any, is used, else the agent is trained again)"
+        try:
+            want = json.loads(manifest.read_text())
+            if not isinstance(want, dict) or not all(isinstance(v, str) for v in want.values()):
+                raise ValueError("not a mapping of file names to digests")
+        except (OSError, UnicodeDecodeError, ValueError) as err:
+            raise CheckpointError(f"{manifest} cannot be read ({type(err).__name__}: {err}): the checkpoint is "
+                                  f"damaged; {fix} ({step_dir})") from None
+        for name, digest in sorted(want.items()):
+            path = step_dir / name
+            if not path.is_file():
+                raise CheckpointError(f"file {name} of checkpoint step {step} is missing in {step_dir}: {fix}")
+            if hashlib.sha256(path.read_bytes()).hexdigest() != digest:
+                raise CheckpointError(f"file {name} of checkpoint step {step} does not match the SHA-256 written "
+                                      f"when it was saved, in {step_dir}: it is damaged; {fix}")
+        self._verified.add(step)
 
     def _restore(self, step: int, **items):
-        """Orbax's restore; any failure to read becomes one ``CheckpointError`` naming the step."""
+        """Orbax's restore after ``verify_files``; any failure to read becomes one
+        ``CheckpointError`` naming the step."""
+        self.verify_files(step)
         try:
-            return self.manager.restore(step, args=ocp.args.Composite(**items))
+            return self._orbax_restore(step, **items)
         except Exception as err:  # noqa: BLE001 - Orbax and TensorStore raise many types
             quiet_failed_restore()
             detail = " ".join(str(err).split())[:300]
@@ -113,6 +162,9 @@ class Checkpointer:
                 f"checkpoint step {step} cannot be read ({type(err).__name__}: {detail}) in {self.step_dir(step)}: "
                 f"it is damaged; delete that folder (an earlier step, if any, is used, else the agent is trained again)"
             ) from None
+
+    def _orbax_restore(self, step: int, **items):
+        return self.manager.restore(step, args=ocp.args.Composite(**items))
 
     def read_meta(self, step: int | None = None) -> dict:
         step = self.latest_step() if step is None else step

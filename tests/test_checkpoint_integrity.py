@@ -1,5 +1,6 @@
-"""Checkpoints are verified on restore (issue 16): damaged files and non-finite parameters are
-refused with the folder to delete, the evaluator refuses non-finite outputs, and a resumed run
+"""Checkpoints are verified on restore (issue 16): damaged or missing files (by the step's
+manifest of SHA-256s, before Orbax reads them), arrays that do not match their checksums and
+non-finite parameters are refused with the folder to delete, the evaluator refuses non-finite outputs, and a resumed run
 says so and keeps one metrics row per step."""
 import json
 import logging
@@ -13,7 +14,7 @@ import pytest
 
 from conftest import random_dataset
 from ltdt_jax import train as T
-from ltdt_jax.checkpoint import Checkpointer, load_agent
+from ltdt_jax.checkpoint import FILES_MANIFEST, Checkpointer, load_agent
 from ltdt_jax.errors import CheckpointError, PolicyError
 from test_train import MODEL, TRAIN
 
@@ -25,8 +26,13 @@ def trained(tmp_path_factory):
     return run_dir
 
 
-def copy_of(trained, tmp_path):
+def copy_of(trained, tmp_path, manifest=True):
+    """A copy of the trained agent; ``manifest=False``: without its steps' file manifests, as a
+    checkpoint written before they existed."""
     shutil.copytree(trained, tmp_path / "agent")
+    if not manifest:
+        for path in (tmp_path / "agent" / "checkpoints").glob(f"*/{FILES_MANIFEST}"):
+            path.unlink()
     return tmp_path / "agent"
 
 
@@ -64,13 +70,47 @@ def test_flipped_bytes_are_refused_or_harmless(trained, tmp_path):
     assert outcomes["refused"] > 0, outcomes
 
 
+def test_a_damaged_or_missing_file_is_refused_by_name_before_orbax_reads(trained, tmp_path, monkeypatch):
+    agent = copy_of(trained, tmp_path)
+    step_dir = agent / "checkpoints" / "20"
+    names = json.loads((step_dir / FILES_MANIFEST).read_text())
+    on_disk = sorted(str(p.relative_to(step_dir)) for p in step_dir.rglob("*") if p.is_file())
+    assert sorted(names) == [n for n in on_disk if n != FILES_MANIFEST]
+    assert any(n.startswith("state/") for n in names) and "meta/metadata" in names
+    orbax_reads = []
+    monkeypatch.setattr(Checkpointer, "_orbax_restore", lambda self, step, **items: orbax_reads.append(step))
+    meta = step_dir / "meta" / "metadata"
+    meta.write_text(meta.read_text().replace('"probe"', '"prob3"'))  # still JSON, so Orbax would read it
+    with pytest.raises(CheckpointError, match="file meta/metadata of checkpoint step 20 does not match") as err:
+        load_agent(agent / "checkpoints")
+    assert str(step_dir) in str(err.value) and "delete that folder" in str(err.value)
+    shutil.rmtree(agent)
+    agent = copy_of(trained, tmp_path)
+    victim = sorted(n for n in names if n.startswith("state/"))[-1]
+    (agent / "checkpoints" / "20" / victim).unlink()
+    with pytest.raises(CheckpointError, match=f"file {victim} of checkpoint step 20 is missing"):
+        load_agent(agent / "checkpoints")
+    (agent / "checkpoints" / "20" / FILES_MANIFEST).write_text("{not json")
+    with pytest.raises(CheckpointError, match=f"{FILES_MANIFEST} cannot be read"):
+        load_agent(agent / "checkpoints")
+    assert orbax_reads == []
+
+
+def test_a_checkpoint_without_the_file_manifest_still_loads(trained, tmp_path):
+    _, _, reference, _, _ = load_agent(trained / "checkpoints")
+    _, _, params, _, _ = load_agent(copy_of(trained, tmp_path, manifest=False) / "checkpoints")
+    for x, y in zip(jax.tree_util.tree_leaves(params), jax.tree_util.tree_leaves(reference)):
+        np.testing.assert_array_equal(x, y)
+
+
 def test_after_a_refused_restore_only_its_leftover_reads_are_quieted(trained, tmp_path, monkeypatch):
     """A refused restore leaves reads in flight that may print "Event loop is closed" and "Task
     exception was never retrieved" tracebacks after the one-line error (seen in the
-    fault-injection test): those, and only those, are dropped from then on."""
+    fault-injection test, before the file manifests): those, and only those, are dropped from
+    then on. Only a step without a manifest gets that far with a damaged file."""
     seen = []
     monkeypatch.setattr(sys, "unraisablehook", seen.append)
-    agent = copy_of(trained, tmp_path)
+    agent = copy_of(trained, tmp_path, manifest=False)
     manifest = sorted((agent / "checkpoints" / "20").rglob("manifest.ocdbt"))[0]
     manifest.write_bytes(bytes(b ^ 0xFF for b in manifest.read_bytes()[:16]) + manifest.read_bytes()[16:])
     with pytest.raises(CheckpointError, match="cannot be read"):
@@ -96,7 +136,7 @@ def test_after_a_refused_restore_only_its_leftover_reads_are_quieted(trained, tm
 
 
 def test_checksum_mismatch_names_the_array_and_the_folder(trained, tmp_path):
-    agent = copy_of(trained, tmp_path)
+    agent = copy_of(trained, tmp_path, manifest=False)  # with it, the edited file is refused first
     meta_file = agent / "checkpoints" / "20" / "meta" / "metadata"
     meta = json.loads(meta_file.read_text())
     name = sorted(meta["checksums"]["state"])[0]
