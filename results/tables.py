@@ -107,6 +107,38 @@ def voice_table() -> list[str]:
     return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
 
 
+def voice_settings_table() -> list[str]:
+    """Every language setting of the voice table's runs: success under the pool's own test split
+    and under the new voice, with the setting's robustness fraction (its gain over no language
+    under the new voice / under the own split) where its gain on the own split is clear (its 95%
+    interval above 0), "no clear gain" where not; blank where a run did not evaluate that setting
+    under the new voice."""
+    settings = ORDER["rq1"]
+    out = ["| environment | train silence | " + " | ".join(LABELS[s] for s in settings) + " |", "|---" * (len(settings) + 2) + "|"]
+    rows = []
+    for folder in sorted(HERE.glob("rq1-*/results.json")) + sorted(HERE.glob("voice-*/results.json")):
+        results, _ = load(folder.parent.name)
+        rob = results.get("robustness")
+        if not rob or "pool_hf" not in rob or training_options(results):
+            continue
+
+        def cells(setting):
+            r = rob.get(setting)
+            if r is None:
+                return ""
+            both = f"{r['success_own']['mean']:.2f} / {r['success_voice']['mean']:.2f}"
+            if setting == "none":
+                return both
+            gain = r["gain_own"]
+            clear = gain["mean"] - gain["ci95"] > 0 and r.get("fraction") is not None
+            return both + (f" ({r['fraction']:.2f})" if clear else " (no clear gain)")
+
+        silence = results.get("train_silence", 0)
+        rows.append(((results["env"], silence),
+                     f"| {env_label(results)} | {silence} | " + " | ".join(cells(s) for s in settings) + " |"))
+    return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
+
+
 def options_table() -> list[str]:
     """Pool H+F under the own test split and the new voice for each new-voice training option
     (the voice-* folders, which train only no language and pool H+F), beside the paper's default
@@ -174,12 +206,14 @@ def line_table(command: str, x_key: str) -> list[str]:
 def rq2_table(metric: str = "success") -> list[str]:
     """One row per environment, train silence and pre-training setting: ``metric`` on the unseen
     task after each number of adaptation trajectories, from every rq2 folder of that environment
-    and silence (``rq2-metaworld-0shot``, the pre-trained agents before adaptation, joins
-    ``rq2-metaworld``); the cost column lists each folder's command once."""
+    silence and runs x episodes (``rq2-metaworld-0shot``, the pre-trained agents before
+    adaptation, joins ``rq2-metaworld``; 5 x 100 before 5 x 20); the cost column lists each
+    folder's command once."""
     groups: dict[tuple, dict] = {}
     for folder in sorted(HERE.glob("rq2-*/results.json")):
         results, info = load(folder.parent.name)
-        group = groups.setdefault((results["env"] + variant(results), results.get("train_silence", 0)),
+        size = len(results["seeds"]) * results["eval_episodes"]
+        group = groups.setdefault((results["env"] + variant(results), results.get("train_silence", 0), -size),
                                   {"rows": {}, "costs": []})
         for r in results["rows"]:
             group["rows"].setdefault(r["setting"], {})[r["shots"]] = r
@@ -188,7 +222,7 @@ def rq2_table(metric: str = "success") -> list[str]:
     shots = sorted({n for g in groups.values() for rows in g["rows"].values() for n in rows})
     out = ["| environment | train silence | pre-training language | runs x episodes | "
            + " | ".join(f"{n} shots" for n in shots) + " | wall, peak RSS |", "|---" * (len(shots) + 5) + "|"]
-    for (env, silence), group in sorted(groups.items()):
+    for (env, silence, _), group in sorted(groups.items()):
         for i, (setting, rows) in enumerate(group["rows"].items()):
             first = next(iter(rows.values()))
             cost = "; ".join(group["costs"]) if i == 0 else ""
@@ -223,11 +257,13 @@ def aligned_table() -> list[str]:
 
 
 def main(argv=None) -> None:
-    which = (argv or sys.argv[1:]) or ["rq1", "voice", "options", "rq2", "frequency", "corrupted", "aligned", "difficulty"]
+    which = (argv or sys.argv[1:]) or ["rq1", "voice", "voice-settings", "options", "rq2", "frequency", "corrupted", "aligned", "difficulty"]
     if "rq1" in which:
         print("\n".join(rq1_table()), end="\n\n")
     if "voice" in which:
         print("\n".join(voice_table()), end="\n\n")
+    if "voice-settings" in which:
+        print("\n".join(voice_settings_table()), end="\n\n")
     if "options" in which:
         print("\n".join(options_table()), end="\n\n")
     if "rq2" in which:

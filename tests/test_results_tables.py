@@ -25,7 +25,7 @@ def load_tables(results_dir: Path):
 def printed_rows(module) -> list[str]:
     out = io.StringIO()
     with contextlib.redirect_stdout(out):
-        module.main(["rq1", "voice", "options", "rq2", "frequency", "corrupted", "aligned", "difficulty"])
+        module.main(["rq1", "voice", "voice-settings", "options", "rq2", "frequency", "corrupted", "aligned", "difficulty"])
     return [line for line in out.getvalue().splitlines() if line.startswith("| ") and not line.startswith("|---")]
 
 
