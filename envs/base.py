@@ -85,6 +85,8 @@ class EnvSpec:
       make_behaviour: ``make_behaviour(**kwargs) -> BehaviourPolicy`` for data collection.
       pool_path: the shipped paraphrase-pool JSON file (see ``envs.language``).
       disturb: ``disturb(feedback, rng) -> Feedback``: the disturbed-feedback ablation's rule.
+      disturb_modes: names of the rules ``disturb(feedback, rng, mode=...)`` also takes, the
+        default's first (ALFWorld: mixed, flip, wrong_action); () where there is one rule.
       action_heads: number of classes of each categorical action head.
       state_shape, state_dtype: shape and dtype of one observation.
       max_episode_steps: the evaluation episode cap.
@@ -113,6 +115,7 @@ class EnvSpec:
     action_description: str = ""
     observation_text: bool = False
     eval_tasks: Mapping[str, str] = dataclasses.field(default_factory=dict)
+    disturb_modes: tuple[str, ...] = ()
 
     def eval_task_set(self, task_set: str, disturbances: bool = True) -> str:
         """The task set an agent of ``task_set`` is evaluated on: the paper's protocol, or the

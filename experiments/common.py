@@ -207,6 +207,13 @@ def add_voice_args(p: argparse.ArgumentParser) -> None:
                         "question, indirect; envs/augment.py)")
 
 
+def add_disturb_mode_arg(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--disturb-mode", default=None, metavar="MODE",
+                   help="the disturbed teacher's rule where the environment has several (ALFWorld: mixed, the "
+                        "default; flip: praise and criticism swapped, the action kept; wrong_action: the same "
+                        "sentence about a wrong action)")
+
+
 def add_teacher_args(p: argparse.ArgumentParser, default: str = "simulated-human") -> None:
     p.add_argument("--teacher", default=default,
                    help="online teacher at evaluation: none, simulated-human, llm, empty, disturbed, aligned "
@@ -214,6 +221,7 @@ def add_teacher_args(p: argparse.ArgumentParser, default: str = "simulated-human
     p.add_argument("--teacher-setting", default=None, help="language setting the aligned teacher realises (--teacher aligned)")
     p.add_argument("--teacher-p", type=float, default=None,
                    help="probability of feedback at each step (--teacher frequency)")
+    add_disturb_mode_arg(p)
     p.add_argument("--llm-base-url", default="http://127.0.0.1:8000/v1", help="OpenAI-compatible API base URL (--teacher llm)")
     p.add_argument("--llm-model", default="gpt-4", help="chat model name (--teacher llm)")
     p.add_argument("--llm-api-key-env", default="OPENAI_API_KEY", help="environment variable holding the API key")
@@ -328,6 +336,10 @@ def check_inputs(args) -> None:
         raise UsageError(f"--encoder {args.encoder}: {err}") from None
     if getattr(args, "teacher", None) is not None:
         check_teacher(args)
+    mode = getattr(args, "disturb_mode", None)
+    if mode is not None and mode not in spec.disturb_modes:
+        known = f"one of {', '.join(spec.disturb_modes)}" if spec.disturb_modes else "none (it has one rule): drop the flag"
+        raise UsageError(f"--disturb-mode {mode}: {args.env} has no such disturbance rule; its modes: {known}")
 
 
 def check_teacher(args) -> None:
@@ -379,6 +391,8 @@ def resolve_teacher_options(args, name: str, options: Mapping | None) -> dict:
         flags = {"setting": args.teacher_setting}
     elif name == "frequency" and getattr(args, "teacher_p", None) is not None:
         flags = {"p": args.teacher_p}
+    elif name == "disturbed" and getattr(args, "disturb_mode", None) is not None:
+        flags = {"mode": args.disturb_mode}
     return dict(flags, **(options or {}))
 
 

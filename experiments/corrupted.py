@@ -1,16 +1,20 @@
 """Performance under corrupted language: the pool-H+F agent evaluated with empty feedback and
 with disturbed feedback (wrong content, praise and criticism flipped) at every step, against the
-no-language agent.
+no-language agent. ``--disturb-mode`` picks the disturbance rule where the environment has several
+(ALFWorld: mixed, flip, wrong_action).
 
     python -m experiments.corrupted --env messenger
+    python -m experiments.corrupted --env alfworld --disturb-mode wrong_action
 """
 from __future__ import annotations
 
-from experiments.common import (Context, Results, bar_figure, base_parser, check_common, main_guard)
+from experiments.common import (Context, Results, add_disturb_mode_arg, bar_figure, base_parser, check_common,
+                                main_guard)
 
 
 def parse(argv=None):
     p = base_parser(__doc__.splitlines()[0])
+    add_disturb_mode_arg(p)
     args = p.parse_args(argv)
     check_common(args)
     return args
@@ -29,9 +33,10 @@ def run(argv=None) -> dict:
                                      ("Pool H+F / disturbed", agent, "disturbed")):
         results.add({"condition": name, "teacher": teacher}, ctx.evaluation(agent_dir, "rq1", teacher))
     meta = {"env": args.env, "preset": args.preset, "trajectories": num, "seeds": list(ctx.seeds),
-            "eval_episodes": ctx.eval_episodes}
+            "eval_episodes": ctx.eval_episodes, "disturb_mode": args.disturb_mode}
     return results.write(meta, bar_figure(results.rows, "condition", "success",
-                                          f"{args.env}: empty and disturbed feedback"))
+                                          f"{args.env}: empty and disturbed feedback"
+                                          + (f" ({args.disturb_mode})" if args.disturb_mode else "")))
 
 
 def main(argv=None):

@@ -172,14 +172,23 @@ class FrequencyTeacher(_BatchTeacher):
 
 class DisturbedTeacher(_BatchTeacher):
     """At every step, both parts go through ``spec.disturb`` (wrong action / object / direction,
-    praise and criticism flipped) and are then worded from the pool's test split."""
+    praise and criticism flipped) and are then worded from the pool's test split. ``mode`` picks
+    one of ``spec.disturb_modes`` where the environment has several rules (None: its default)."""
+
+    def __init__(self, spec: EnvSpec, pool: Pool, mode: str | None = None):
+        super().__init__(spec, pool)
+        if mode is not None and mode not in spec.disturb_modes:
+            known = (f"one of {', '.join(spec.disturb_modes)}" if spec.disturb_modes
+                     else "none: it has one disturbance rule")
+            raise ValueError(f"disturbed teacher: {spec.name} has no disturbance mode {mode!r}; its modes: {known}")
+        self.extra = {} if mode is None else {"mode": mode}
 
     def speak(self, i, info, last_action):
         rng = self.rngs[i]
         parts = []
         for feedback in (info.get("hindsight"), info.get("foresight")):
             if feedback is not None:
-                feedback = self.spec.disturb(feedback, rng)
+                feedback = self.spec.disturb(feedback, rng, **self.extra)
                 if not isinstance(feedback, Feedback):
                     raise TypeError(
                         f"{self.spec.name}: disturb() returned {type(feedback).__name__}; it must "

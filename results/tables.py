@@ -197,7 +197,8 @@ def line_table(command: str, x_key: str) -> list[str]:
         if not out:
             out += ["| environment | train silence | runs x episodes | " + " | ".join(f"{x_key} = {r[x_key]}" for r in rows)
                     + " | wall, peak RSS |", "|---" * (len(rows) + 4) + "|"]
-        out.append(f"| {results['env']} | {results.get('train_silence', 0)} | "
+        mode = f", disturbed: {results['disturb_mode']}" if results.get("disturb_mode") else ""
+        out.append(f"| {results['env']}{mode} | {results.get('train_silence', 0)} | "
                    f"{rows[0]['runs']} x {rows[0]['episodes_per_run']} | " + " | ".join(cell(r) for r in rows)
                    + f" | {minutes(info['wall'])}, {info['rss']} |")
     return out

@@ -118,6 +118,36 @@ def test_spec_disturb_is_the_mixed_rule():
         SPEC.disturb(Feedback("nope", {"action": "look"}), rng())
 
 
+def test_the_disturbed_teacher_follows_its_mode():
+    """``--disturb-mode``: flip keeps every action and swaps praise and criticism, wrong_action
+    keeps every key and names another action; the default is the spec's mixed rule."""
+    from ltdt_jax.teachers import make_teacher
+
+    info = {"hindsight": Feedback("correct_expert_action", {"action": "go to bed 1"}),
+            "foresight": Feedback("follow_expert_action", {"action": "go to drawer 1"})}
+    pool = load_pool(SPEC.pool_path)
+    said = {}
+    for mode in ("flip", "wrong_action", None):
+        teacher = make_teacher("disturbed", SPEC, pool=pool, **({} if mode is None else {"mode": mode}))
+        teacher.reset(1, 0)
+        parts = []
+        for _ in range(40):
+            seen = []
+            teacher.word = lambda fb, rng, seen=seen: seen.append(fb) or ""
+            teacher.speak(0, info, None)
+            parts.append(tuple(seen))
+        said[mode] = parts
+    assert all(h == Feedback("mistake_expert_action", {"action": "go to bed 1"})
+               and f == Feedback("avoid_bad_action", {"action": "go to drawer 1"}) for h, f in said["flip"])
+    assert all(h.key == "correct_expert_action" and h.slots["action"] != "go to bed 1"
+               and f.key == "follow_expert_action" and f.slots["action"] != "go to drawer 1"
+               for h, f in said["wrong_action"])
+    kinds = {f.key for _, f in said[None]}
+    assert kinds == {"avoid_bad_action", "follow_expert_action"}  # mixed: flipped or a wrong action
+    with pytest.raises(ValueError, match="no disturbance mode 'backwards'.*mixed, flip, wrong_action"):
+        make_teacher("disturbed", SPEC, pool=pool, mode="backwards")
+
+
 # -- the pool ------------------------------------------------------------------------------------
 
 

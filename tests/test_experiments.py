@@ -143,6 +143,8 @@ def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     assert [r["p"] for r in out["rows"]] == [0.0, 1.0]
     out = corrupted.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert [r["teacher"] for r in out["rows"]] == ["empty", "empty", "disturbed"]
+    with pytest.raises(common.UsageError, match="--disturb-mode flip: toy has no such disturbance rule"):
+        corrupted.run(["--env", "toy", "--run-dir", str(run_dir), "--disturb-mode", "flip", *FAST])
     out = aligned.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert len(out["rows"]) == 10
     out = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
@@ -204,3 +206,13 @@ def test_rq2_and_aligned_refuse_bad_shots_and_draws_before_any_work(tmp_path, ca
         command.main(["--env", "toy", *argv, "--run-dir", str(tmp_path / "x")])
     assert message in capsys.readouterr().err
     assert not (tmp_path / "x").exists()
+
+
+def test_the_disturb_mode_is_a_teacher_option_so_it_is_in_the_evaluation_key():
+    parser = common.base_parser("x")
+    common.add_teacher_args(parser)
+    args = parser.parse_args(["--env", "alfworld", "--disturb-mode", "wrong_action"])
+    assert common.resolve_teacher_options(args, "disturbed", None) == {"mode": "wrong_action"}
+    assert common.resolve_teacher_options(args, "empty", None) == {}
+    args = parser.parse_args(["--env", "alfworld"])
+    assert common.resolve_teacher_options(args, "disturbed", None) == {}  # the default's key is unchanged

@@ -33,9 +33,10 @@ def make_env(**kwargs) -> AlfworldEnv:
     return AlfworldEnv(**kwargs)
 
 
-def disturb(feedback_: Feedback, rng: np.random.Generator) -> Feedback:
-    """The disturbed-feedback ablation's rule (``feedback.disturb``, mode "mixed")."""
-    return feedback.disturb(feedback_, rng)
+def disturb(feedback_: Feedback, rng: np.random.Generator, mode: str = "mixed") -> Feedback:
+    """The disturbed-feedback ablation's rule (``feedback.disturb``; mode "mixed" by default,
+    ``feedback.DISTURB_MODES`` the others)."""
+    return feedback.disturb(feedback_, rng, mode)
 
 
 ACTION_DESCRIPTION = (
@@ -69,6 +70,7 @@ def make_spec(state_flags: tuple[str, ...] = DEFAULT_STATE_FLAGS) -> EnvSpec:
         },
         action_description=ACTION_DESCRIPTION,
         observation_text=True,
+        disturb_modes=feedback.DISTURB_MODES,
     )
 
 
