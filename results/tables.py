@@ -224,7 +224,9 @@ def rq2_table(metric: str = "success") -> list[str]:
     out = ["| environment | train silence | pre-training language | runs x episodes | "
            + " | ".join(f"{n} shots" for n in shots) + " | wall, peak RSS |", "|---" * (len(shots) + 5) + "|"]
     for (env, silence, _), group in sorted(groups.items()):
-        for i, (setting, rows) in enumerate(group["rows"].items()):
+        order = [s for s in ("none", "pool_h", "pool_f", "pool_hf") if s in group["rows"]]  # folders may split them
+        order += [s for s in group["rows"] if s not in order]
+        for i, (setting, rows) in enumerate((s, group["rows"][s]) for s in order):
             first = next(iter(rows.values()))
             cost = "; ".join(group["costs"]) if i == 0 else ""
             out.append(f"| {env} | {silence} | {LABELS[setting]} | {first['runs']} x {first['episodes_per_run']} | "
