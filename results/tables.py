@@ -85,6 +85,16 @@ def training_options(results: dict) -> str:
         ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles"))) if on)
 
 
+def voice_runs():
+    """(results, robustness) of every rq1 or voice-* folder run with --voice-pool and no
+    training option."""
+    for folder in sorted(HERE.glob("rq1-*/results.json")) + sorted(HERE.glob("voice-*/results.json")):
+        results, _ = load(folder.parent.name)
+        rob = results.get("robustness")
+        if rob and "pool_hf" in rob and not training_options(results):
+            yield results, rob
+
+
 def voice_table() -> list[str]:
     """Per rq1 (or voice-*) folder run with --voice-pool and no training option: pool H+F and no
     language under the pool's own test split and under the new voice, and pool H+F's robustness
@@ -92,11 +102,7 @@ def voice_table() -> list[str]:
     out = ["| environment | train silence | no language, own / new voice | pool H+F, own / new voice "
            "| gain over none, own / new voice | robustness fraction |", "|---" * 6 + "|"]
     rows = []
-    for folder in sorted(HERE.glob("rq1-*/results.json")) + sorted(HERE.glob("voice-*/results.json")):
-        results, _ = load(folder.parent.name)
-        rob = results.get("robustness")
-        if not rob or "pool_hf" not in rob or training_options(results):
-            continue
+    for results, rob in voice_runs():
         none, pool = rob["none"], rob["pool_hf"]
         pair = lambda a, b: f"{a['mean']:.2f} ± {a['ci95']:.2f} / {b['mean']:.2f} ± {b['ci95']:.2f}"
         fraction = "undefined (no gain on the own split)" if pool["fraction"] is None else f"{pool['fraction']:.2f}"
@@ -116,11 +122,7 @@ def voice_settings_table() -> list[str]:
     settings = ORDER["rq1"]
     out = ["| environment | train silence | " + " | ".join(LABELS[s] for s in settings) + " |", "|---" * (len(settings) + 2) + "|"]
     rows = []
-    for folder in sorted(HERE.glob("rq1-*/results.json")) + sorted(HERE.glob("voice-*/results.json")):
-        results, _ = load(folder.parent.name)
-        rob = results.get("robustness")
-        if not rob or "pool_hf" not in rob or training_options(results):
-            continue
+    for results, rob in voice_runs():
 
         def cells(setting):
             r = rob.get(setting)
