@@ -337,9 +337,13 @@ def check_inputs(args) -> None:
     if getattr(args, "teacher", None) is not None:
         check_teacher(args)
     mode = getattr(args, "disturb_mode", None)
-    if mode is not None and mode not in spec.disturb_modes:
-        known = f"one of {', '.join(spec.disturb_modes)}" if spec.disturb_modes else "none (it has one rule): drop the flag"
-        raise UsageError(f"--disturb-mode {mode}: {args.env} has no such disturbance rule; its modes: {known}")
+    if mode is not None:  # the disturbed teacher's own check
+        from ltdt_jax.teachers import make_teacher
+
+        try:
+            make_teacher("disturbed", spec, pool=shipped, mode=mode)
+        except ValueError as err:
+            raise UsageError(f"--disturb-mode {mode}: {err}") from None
 
 
 def check_teacher(args) -> None:

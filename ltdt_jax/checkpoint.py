@@ -23,7 +23,7 @@ import numpy as np
 import orbax.checkpoint as ocp
 
 from ltdt_jax.config import ModelConfig, TrainConfig, model_config_from_dict, to_dict, train_config_from_dict
-from ltdt_jax.data import stored_std
+from ltdt_jax.data import file_sha256, stored_std
 from ltdt_jax.errors import CheckpointError
 
 
@@ -46,7 +46,7 @@ FILES_MANIFEST = "files.sha256.json"
 def file_digests(step_dir: Path) -> dict[str, str]:
     """{path relative to ``step_dir``: SHA-256 of its bytes} of every file of a checkpoint step
     but the manifest itself."""
-    return {str(p.relative_to(step_dir)): hashlib.sha256(p.read_bytes()).hexdigest()
+    return {str(p.relative_to(step_dir)): file_sha256(p)
             for p in sorted(step_dir.rglob("*")) if p.is_file() and p.name != FILES_MANIFEST}
 
 
@@ -144,7 +144,7 @@ class Checkpointer:
             path = step_dir / name
             if not path.is_file():
                 raise CheckpointError(f"file {name} of checkpoint step {step} is missing in {step_dir}: {fix}")
-            if hashlib.sha256(path.read_bytes()).hexdigest() != digest:
+            if file_sha256(path) != digest:
                 raise CheckpointError(f"file {name} of checkpoint step {step} does not match the SHA-256 written "
                                       f"when it was saved, in {step_dir}: it is damaged; {fix}")
         self._verified.add(step)

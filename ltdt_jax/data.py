@@ -178,7 +178,8 @@ def tile_image_stats(tile_ids: np.ndarray, valid: np.ndarray, atlas: np.ndarray)
     return mean.reshape(shape).astype(np.float32), std.reshape(shape).astype(np.float32)
 
 
-def _sha256(path: Path) -> str:
+def file_sha256(path: Path) -> str:
+    """SHA-256 of a file's bytes, read in 1 MiB chunks."""
     h = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -200,7 +201,7 @@ def write_dataset(dataset: Dataset, path: str | os.PathLike, overwrite: bool = F
         for name, arr in dataset.arrays().items():
             file = tmp / f"{name}.npy"
             np.save(file, np.ascontiguousarray(arr), allow_pickle=False)
-            entries[name] = {"shape": list(arr.shape), "dtype": str(arr.dtype), "sha256": _sha256(file)}
+            entries[name] = {"shape": list(arr.shape), "dtype": str(arr.dtype), "sha256": file_sha256(file)}
         meta = dict(dataset.meta, schema_version=SCHEMA_VERSION, arrays=entries)
         (tmp / "meta.json").write_text(json.dumps(meta, indent=1))
         (tmp / "texts.json").write_text(json.dumps({"sentences": dataset.sentences, "tasks": dataset.tasks}))
@@ -257,7 +258,7 @@ def load_dataset(path: str | os.PathLike, verify_checksums: bool = True) -> Data
         entry = entries[name]
         if not file.is_file():
             raise DatasetError(f"{file}: field {name!r}: file is missing")
-        if verify_checksums and _sha256(file) != entry["sha256"]:
+        if verify_checksums and file_sha256(file) != entry["sha256"]:
             raise DatasetError(f"{file}: field {name!r}: checksum mismatch (file corrupt or edited)")
         try:
             arr = np.load(file, allow_pickle=False)

@@ -179,8 +179,9 @@ class DisturbedTeacher(_BatchTeacher):
         super().__init__(spec, pool)
         if mode is not None and mode not in spec.disturb_modes:
             known = (f"one of {', '.join(spec.disturb_modes)}" if spec.disturb_modes
-                     else "none: it has one disturbance rule")
-            raise ValueError(f"disturbed teacher: {spec.name} has no disturbance mode {mode!r}; its modes: {known}")
+                     else "none (it has one rule): leave the mode out")
+            raise ValueError(f"{spec.name} has no such disturbance rule (no disturbance mode {mode!r}); "
+                             f"its modes: {known}")
         self.extra = {} if mode is None else {"mode": mode}
 
     def speak(self, i, info, last_action):

@@ -94,7 +94,7 @@ def _corrupt(path, how):
         arr = np.load(path / "lang_ids.npy")
         arr[0, 0] = 1000
         np.save(path / "lang_ids.npy", arr)
-        meta["arrays"]["lang_ids"]["sha256"] = __import__("ltdt_jax.data", fromlist=["_sha256"])._sha256(path / "lang_ids.npy")
+        meta["arrays"]["lang_ids"]["sha256"] = __import__("ltdt_jax.data", fromlist=["file_sha256"]).file_sha256(path / "lang_ids.npy")
     elif how == "truncated":
         raw = (path / "states.npy").read_bytes()
         (path / "states.npy").write_bytes(raw[: len(raw) // 2])
