@@ -62,7 +62,8 @@ def _is_closed_loop_callback(unraisable) -> bool:
 
 class _DropUnretrievedTaskErrors(logging.Filter):
     def filter(self, record: logging.LogRecord) -> bool:
-        return not record.getMessage().startswith("Task exception was never retrieved")
+        return not record.getMessage().startswith(("Task exception was never retrieved",
+                                                   "Future exception was never retrieved"))
 
 
 def quiet_failed_restore() -> None:
@@ -72,7 +73,8 @@ def quiet_failed_restore() -> None:
     asyncio with a traceback when the tasks are collected, at exit if not before (both seen after
     the one-line error, in the fault-injection test). The failure is reported as a
     ``CheckpointError``, so from then on this process drops those two and passes every other
-    unraisable error and asyncio record on."""
+    unraisable error and asyncio record on. Installed after any failed restore, and before reading
+    a step without a file manifest, whose leftover reads can fail while Orbax is still raising."""
     asyncio_log = logging.getLogger("asyncio")
     if not any(isinstance(f, _DropUnretrievedTaskErrors) for f in asyncio_log.filters):
         asyncio_log.addFilter(_DropUnretrievedTaskErrors())
@@ -153,6 +155,10 @@ class Checkpointer:
         """Orbax's restore after ``verify_files``; any failure to read becomes one
         ``CheckpointError`` naming the step."""
         self.verify_files(step)
+        if not (self.step_dir(step) / FILES_MANIFEST).is_file():
+            # Only Orbax finds a damaged file of a step without the manifest, and the reads it leaves
+            # in flight can fail while it raises, before the except below runs (seen in the tests).
+            quiet_failed_restore()
         try:
             return self._orbax_restore(step, **items)
         except Exception as err:  # noqa: BLE001 - Orbax and TensorStore raise many types
