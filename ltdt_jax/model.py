@@ -40,11 +40,61 @@ def _activation(name: str):
     return {"relu": nn.relu, "gelu": nn.gelu}[name]
 
 
+@jax.custom_vjp
+def matmul_2d(x: Array, w: Array) -> Array:
+    """``x @ w`` for x [M, K] and w [K, N], whose weight gradient XLA:CPU runs faster.
+
+    Autodiff writes the weight gradient ``x.T @ g`` as a product that contracts the rows of both
+    operands, which XLA:CPU gives to Eigen instead of YNNPACK, at 0.6-0.75x the rate of the
+    forward's products of the same size (``benchmarks/profile_step.py``). On CPU the backward
+    materialises the transpose of the narrower of x and g (``optimization_barrier`` keeps XLA
+    from folding it back into the product), so YNNPACK runs it: train steps 1.03-1.08x faster
+    at the transformer presets (benchmarks/README.md part J). Other backends keep ``x.T @ g``.
+    """
+    return x @ w
+
+
+def _matmul_2d_fwd(x, w):
+    return x @ w, (x, w)
+
+
+def _matmul_2d_bwd(residuals, g):
+    x, w = residuals
+    if jax.default_backend() != "cpu":
+        return g @ w.T, x.T @ g
+    barrier = jax.lax.optimization_barrier
+    if x.shape[1] <= g.shape[1]:
+        dw = barrier(x.T) @ g
+    else:  # transpose g, the narrower; the barrier on the product keeps the last .T outside it
+        dw = barrier(barrier(g.T) @ x).T
+    return g @ w.T, dw
+
+
+matmul_2d.defvjp(_matmul_2d_fwd, _matmul_2d_bwd)
+
+
+class _Dense(nn.Module):
+    """``nn.Dense`` on a 2-D input (same parameters, names and initial values) through ``matmul_2d``."""
+
+    features: int
+    dtype: Any = jnp.float32
+    use_bias: bool = True
+
+    @nn.compact
+    def __call__(self, x: Array) -> Array:
+        kernel = self.param("kernel", nn.initializers.lecun_normal(), (x.shape[-1], self.features), jnp.float32)
+        y = matmul_2d(x.astype(self.dtype), kernel.astype(self.dtype))
+        if self.use_bias:
+            y = y + self.param("bias", nn.initializers.zeros_init(), (self.features,), jnp.float32).astype(self.dtype)
+        return y
+
+
 class Dense2D(nn.Module):
     """A Dense layer applied to the 2-D (rows, features) view of its input.
 
     XLA:CPU emits one large GEMM for a 2-D operand instead of a batched one; this is measurably
-    faster for the small per-token matrices of this model.
+    faster for the small per-token matrices of this model. Its parameters are an ``nn.Dense``'s
+    named ``dense`` (checkpoints of either load in the other).
     """
 
     features: int
@@ -54,9 +104,7 @@ class Dense2D(nn.Module):
     @nn.compact
     def __call__(self, x: Array) -> Array:
         lead = x.shape[:-1]
-        y = nn.Dense(self.features, dtype=self.dtype, use_bias=self.use_bias, name="dense")(
-            x.reshape(-1, x.shape[-1])
-        )
+        y = _Dense(self.features, dtype=self.dtype, use_bias=self.use_bias, name="dense")(x.reshape(-1, x.shape[-1]))
         return y.reshape(*lead, self.features)
 
 

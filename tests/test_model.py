@@ -236,3 +236,30 @@ def test_strided_conv_is_nn_conv_in_parameters_outputs_and_gradients(shape):
 
     for got, want in zip(jax.tree.leaves(grads(mine)), jax.tree.leaves(grads(ref))):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+
+
+@pytest.mark.parametrize("features,rows,use_bias", [(7, 13, True), (13, 7, True), (8, 8, False)])
+def test_dense2d_is_nn_dense_in_parameters_outputs_and_gradients(features, rows, use_bias):
+    """Dense2D's product with its own weight gradient (matmul_2d, whichever operand it transposes:
+    the input when it is the narrower, else the output gradient): an nn.Dense named "dense"'s
+    parameters and initial values, its outputs, and both gradients, under jit as training runs it."""
+    import flax.linen as nn
+
+    class Reference(nn.Module):
+        @nn.compact
+        def __call__(self, x):
+            return nn.Dense(features, use_bias=use_bias, name="dense")(x.reshape(-1, x.shape[-1])).reshape(
+                *x.shape[:-1], features)
+
+    x = jax.random.normal(jax.random.key(1), (3, 5, rows))
+    ref, mine = Reference(), M.Dense2D(features, use_bias=use_bias)
+    params = ref.init(jax.random.key(0), x)
+    assert jax.tree.all(jax.tree.map(lambda a, b: a.shape == b.shape and bool((a == b).all()),
+                                     params, mine.init(jax.random.key(0), x)))
+    np.testing.assert_allclose(mine.apply(params, x), ref.apply(params, x), rtol=1e-6, atol=1e-6)
+
+    def grads(module):
+        return jax.jit(jax.grad(lambda p, x: jnp.sum(jnp.sin(module.apply(p, x)) ** 2), argnums=(0, 1)))(params, x)
+
+    for got, want in zip(jax.tree.leaves(grads(mine)), jax.tree.leaves(grads(ref))):
+        np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
