@@ -648,7 +648,10 @@ def parse(argv=None):
     p.add_argument("--presets", default=",".join(PRESETS), help="comma-separated, from " + ", ".join(PRESETS))
     p.add_argument("--sections", default=",".join(SECTIONS), help="comma-separated, from " + ", ".join(SECTIONS))
     p.add_argument("--reps", type=int, default=5, help="timed repetitions of each measure (the median is shown)")
-    p.add_argument("--steps", type=int, default=10, help="train steps per repetition (train, loop)")
+    p.add_argument("--steps", type=int, default=10,
+                   help="train steps per repetition (train, loop); ltdt_jax runs them as one jitted chunk, and each "
+                        "call page-faults in a fresh temporary buffer, so few steps per call undercount it against "
+                        "training, which runs 100-250 per call (benchmarks/README.md part J)")
     p.add_argument("--dtypes", default="float32,bfloat16", help="ltdt_jax compute dtypes of the train section")
     p.add_argument("--no-breakdown", dest="breakdown", action="store_false", help="skip forward / backward alone")
     p.add_argument("--trajectories", type=int, default=500, help="synthetic trajectories for the speed sections")
