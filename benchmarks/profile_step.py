@@ -41,14 +41,13 @@ from ltdt_jax import train as T  # noqa: E402
 PREFIX = "jit(chunk)/while/body/closed_call/"
 
 
-def hlo_ops(hlo_text: str) -> dict[str, tuple[str, str]]:
-    """HLO instruction name -> (its shape, its op_name metadata) from a compiled module's text."""
+def op_names(hlo_text: str) -> dict[str, str]:
+    """HLO instruction name -> its op_name metadata, from a compiled module's text."""
     ops = {}
     for line in hlo_text.splitlines():
-        m = re.match(r"\s*(?:ROOT )?%([\w.\-]+) = (\S+) [\w\-]+\(", line)
-        if m:
+        if m := TS._INSTRUCTION.match(line):
             op_name = re.search(r'op_name="([^"]*)"', line)
-            ops.setdefault(m.group(1), (m.group(2), op_name.group(1) if op_name else ""))
+            ops.setdefault(m.group(1), op_name.group(1) if op_name else "")
     return ops
 
 
@@ -91,25 +90,22 @@ def main(argv=None) -> int:
 
     model_cfg, train_cfg = TS.preset_configs(args.preset)
     dataset, atlas = TS.synthetic_dataset(args.preset, args.trajectories)
-    data, stats = T.to_device(dataset, 1.0), TS.device_stats(dataset, atlas)
+    data, stats = T.to_device(dataset, train_cfg.return_scale), TS.device_stats(dataset, atlas)
     state = T.init_train_state(jax.random.key(0), model_cfg, train_cfg)
     seed = jnp.int32(0)
-    compiled = T.train_chunk_fn(model_cfg, train_cfg, args.steps_per_call, over_seeds="single").lower(
-        state, data, stats, seed).compile()
-    state, metrics = compiled(state, data, stats, seed)
-    jax.block_until_ready(metrics)
+    compiled, _ = TS.compile_chunk(model_cfg, train_cfg, args.steps_per_call, state, data, stats, seed)
+    state, _ = TS.block(compiled(state, data, stats, seed))  # warm-up
     with tempfile.TemporaryDirectory() as trace_dir:
         jax.profiler.start_trace(trace_dir)
-        state, metrics = compiled(state, data, stats, seed)
-        jax.block_until_ready(metrics)
+        state, _ = TS.block(compiled(state, data, stats, seed))
         jax.profiler.stop_trace()
         times = thunk_times(trace_dir)
 
-    ops = hlo_ops(compiled.as_text())
+    ops = op_names(compiled.as_text())
     n = args.steps_per_call
     by_kind, by_op = collections.Counter(), collections.Counter()
     for instruction, ns in times.items():
-        _, op_name = ops.get(instruction, ("?", ""))
+        op_name = ops.get(instruction, "")
         phase = "backward" if "transpose(jvp(" in op_name else "forward"
         kind = kind_of(instruction)
         by_kind[(kind, phase)] += ns

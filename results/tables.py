@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 
 HERE = Path(__file__).parent
-ORDER = {"rq1": ("none", "template_h", "template_f", "template_hf", "pool_hf")}
+ORDER = {"rq1": ("none", "template_h", "template_f", "template_hf", "pool_hf"), "rq2": ("none", "pool_h", "pool_f", "pool_hf")}
 LABELS = {"none": "no language", "template_h": "template H", "template_f": "template F",
           "template_hf": "template H+F", "pool_hf": "pool H+F", "pool_h": "pool H", "pool_f": "pool F"}
 
@@ -226,7 +226,7 @@ def rq2_table(metric: str = "success") -> list[str]:
     out = ["| environment | train silence | pre-training language | runs x episodes | "
            + " | ".join(f"{n} shots" for n in shots) + " | wall, peak RSS |", "|---" * (len(shots) + 5) + "|"]
     for (env, silence, _), group in sorted(groups.items()):
-        order = [s for s in ("none", "pool_h", "pool_f", "pool_hf") if s in group["rows"]]  # folders may split them
+        order = [s for s in ORDER["rq2"] if s in group["rows"]]  # folders may split them
         order += [s for s in group["rows"] if s not in order]
         for i, (setting, rows) in enumerate((s, group["rows"][s]) for s in order):
             first = next(iter(rows.values()))
