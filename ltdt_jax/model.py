@@ -108,6 +108,31 @@ class Dense2D(nn.Module):
         return y.reshape(*lead, self.features)
 
 
+class Dropout(nn.Module):
+    """Inverted dropout, as ``nn.Dropout``, drawing 16 random bits per element instead of 32.
+
+    ``nn.Dropout`` compares a float32 uniform per element, and JAX's threefry makes each one
+    from a whole threefry2x32 block; here one block's 32 bits serve two elements, halving the
+    random-number work, which is most of dropout's cost on CPU. The rate is ``rate`` rounded to a
+    multiple of 2^-16 (0.1 -> 0.1000061), and kept elements are scaled by the inverse of that
+    rounded keep probability, so each output's expectation is its input, as with ``nn.Dropout``.
+    """
+
+    rate: float
+
+    @nn.compact
+    def __call__(self, x: Array, deterministic: bool) -> Array:
+        if deterministic or self.rate == 0.0:
+            return x
+        if not 0.0 <= self.rate < 1.0:
+            raise ValueError(f"dropout rate {self.rate} is not in [0, 1)")
+        dropped = round(self.rate * 65536)  # of 65,536 equally likely 16-bit values
+        words = jax.random.bits(self.make_rng("dropout"), ((x.size + 1) // 2,), jnp.uint32)
+        bits = jax.lax.bitcast_convert_type(words, jnp.uint16).reshape(-1)[: x.size].reshape(x.shape)
+        scale = jnp.asarray(65536 / (65536 - dropped), x.dtype)
+        return jnp.where(bits >= dropped, x * scale, jnp.zeros((), x.dtype))
+
+
 class CausalSelfAttention(nn.Module):
     cfg: ModelConfig
 
@@ -129,11 +154,11 @@ class CausalSelfAttention(nn.Module):
         scores = jnp.einsum("bhqd,bhkd->bhqk", q, k).astype(jnp.float32) / jnp.sqrt(head_dim)
         scores = jnp.where(attend[:, None], scores, jnp.finfo(jnp.float32).min)
         weights = jax.nn.softmax(scores, axis=-1)
-        weights = nn.Dropout(cfg.dropout)(weights, deterministic=not train)
+        weights = Dropout(cfg.dropout)(weights, deterministic=not train)
         y = jnp.einsum("bhqk,bhkd->bhqd", weights.astype(dtype), v)
         y = y.transpose(0, 2, 1, 3).reshape(B, T, C)
         y = Dense2D(C, dtype=dtype, name="proj")(y)
-        return nn.Dropout(cfg.dropout)(y, deterministic=not train)
+        return Dropout(cfg.dropout)(y, deterministic=not train)
 
 
 class Block(nn.Module):
@@ -148,7 +173,7 @@ class Block(nn.Module):
         x = x + CausalSelfAttention(cfg, name="attn")(nn.LayerNorm(name="ln_1")(x), attend, train)
         h = Dense2D(4 * cfg.embed_dim, dtype=dtype, name="fc")(nn.LayerNorm(name="ln_2")(x))
         h = Dense2D(cfg.embed_dim, dtype=dtype, name="fc_out")(_activation(cfg.activation)(h))
-        return x + nn.Dropout(cfg.dropout)(h, deterministic=not train)
+        return x + Dropout(cfg.dropout)(h, deterministic=not train)
 
 
 class StateEncoder(nn.Module):
@@ -258,7 +283,7 @@ class LTDT(nn.Module):
         steps = jnp.stack([returns, state, lang, action], axis=2) + time[:, :, None].astype(dtype)
         x = jnp.concatenate([task.astype(dtype), steps.reshape(B, 4 * K, H)], axis=1)
         x = nn.LayerNorm(name="ln_embed")(x)
-        x = nn.Dropout(cfg.dropout)(x, deterministic=not train)
+        x = Dropout(cfg.dropout)(x, deterministic=not train)
 
         # A token may attend to earlier tokens that are not padding (with pad_language="silence",
         # padding too, as silent steps); the task token always.

@@ -263,3 +263,36 @@ def test_dense2d_is_nn_dense_in_parameters_outputs_and_gradients(features, rows,
 
     for got, want in zip(jax.tree.leaves(grads(mine)), jax.tree.leaves(grads(ref))):
         np.testing.assert_allclose(got, want, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("shape", [(400, 250), (3, 7, 11)])  # an even and an odd number of elements
+def test_dropout_drops_at_its_rate_keeps_the_expectation_and_draws_fresh_masks(shape):
+    """The model's Dropout (16 random bits per element): the fraction dropped is the rate (to
+    2^-16 and sampling error), kept elements are scaled so each output's mean is its input, masks
+    of two keys are independent, the gradient passes through kept elements only, and evaluation
+    (deterministic) or rate 0 is the identity; the two elements drawn from one random word are
+    independent too."""
+    x = jax.random.uniform(jax.random.key(5), shape, minval=0.5, maxval=1.5)
+    drop = M.Dropout(0.1)
+
+    def run(key, x=x, module=drop):
+        return module.apply({}, x, False, rngs={"dropout": key})
+
+    assert (drop.apply({}, x, True) == x).all() and (run(jax.random.key(0), module=M.Dropout(0.0)) == x).all()
+    masks = jnp.stack([run(jax.random.key(k)) != 0 for k in range(40)])  # [40, *shape]
+    n = masks.size
+    dropped = 1 - float(masks.mean())
+    assert abs(dropped - 6554 / 65536) < 4 * np.sqrt(0.09 / n), dropped
+    scale = 65536 / (65536 - 6554)
+    kept = masks[0]
+    np.testing.assert_allclose(run(jax.random.key(0))[kept], x[kept] * scale, rtol=1e-6)
+    both = float((~masks[0] & ~masks[1]).mean())  # dropped under two keys: 0.01 if independent
+    assert abs(both - 0.1 ** 2) < 4 * np.sqrt(0.01 * 0.99 / masks[0].size) + 1e-3, both
+    assert not (masks[0] == masks[1]).all()
+    flat = ~masks.reshape(40, -1)[:, : masks[0].size // 2 * 2]  # the two halves of each random word
+    pairs = float((flat[:, 0::2] & flat[:, 1::2]).mean())
+    assert abs(pairs - 0.1 ** 2) < 4 * np.sqrt(0.01 * 0.99 / (flat.size // 2)), pairs
+    grad = jax.grad(lambda x: jnp.sum(run(jax.random.key(0), x)))(x)
+    np.testing.assert_allclose(grad, jnp.where(kept, scale, 0.0), rtol=1e-6)
+    with pytest.raises(ValueError, match="dropout rate 1.0"):
+        run(jax.random.key(0), module=M.Dropout(1.0))
