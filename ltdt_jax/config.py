@@ -76,6 +76,8 @@ class ModelConfig:
             raise ValueError("give either action_heads (categorical) or continuous_action_dim, not both")
         if self.embed_dim % self.n_heads:
             raise ValueError(f"embed_dim={self.embed_dim} is not divisible by n_heads={self.n_heads}")
+        if not 0.0 <= self.dropout < 1.0:
+            raise ValueError(f"ModelConfig.dropout={self.dropout!r}; give a rate in [0, 1)")
 
     @property
     def seq_len(self) -> int:

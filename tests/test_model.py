@@ -296,3 +296,5 @@ def test_dropout_drops_at_its_rate_keeps_the_expectation_and_draws_fresh_masks(s
     np.testing.assert_allclose(grad, jnp.where(kept, scale, 0.0), rtol=1e-6)
     with pytest.raises(ValueError, match="dropout rate 1.0"):
         run(jax.random.key(0), module=M.Dropout(1.0))
+    with pytest.raises(ValueError, match=r"ModelConfig.dropout=1.0; give a rate in \[0, 1\)"):
+        dataclasses.replace(make()[0], dropout=1.0)
