@@ -113,8 +113,8 @@ class Dropout(nn.Module):
 
     ``nn.Dropout`` compares a float32 uniform per element, and JAX's threefry makes each one
     from a whole threefry2x32 block; here one block's 32 bits serve two elements, halving the
-    random-number work, which is most of dropout's cost on CPU (train steps 1.00-1.03x on one
-    core, benchmarks/README.md part K). The rate is ``rate`` rounded to a
+    random-number work, which is most of dropout's cost on CPU (whole train steps 1.003-1.037x on
+    one core, benchmarks/README.md part K). The rate is ``rate`` rounded to a
     multiple of 2^-16 (0.1 -> 0.1000061), and kept elements are scaled by the inverse of that
     rounded keep probability, so each output's expectation is its input, as with ``nn.Dropout``.
     """
