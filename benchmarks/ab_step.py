@@ -91,10 +91,10 @@ def main(argv=None) -> int:
     seed = jnp.int32(0)
     compiled, states = {}, {}
     for name in names:
+        state = T.init_train_state(jax.random.key(0), model_cfg, train_cfg)
+        T._train_chunk_fn.cache_clear()  # each variant traced afresh, not the previous one's jit reused
         with VARIANTS[name]():  # the change is in place while the chunk is traced
-            fn = T._train_chunk_fn.__wrapped__(model_cfg, train_cfg, args.steps, "single")  # uncached
-            state = T.init_train_state(jax.random.key(0), model_cfg, train_cfg)
-            compiled[name] = fn.lower(state, data, stats, seed).compile()
+            compiled[name], _ = TS.compile_chunk(model_cfg, train_cfg, args.steps, state, data, stats, seed)
         states[name], _ = TS.block(compiled[name](state, data, stats, seed))  # warm-up call
     seconds = {name: [] for name in names}
     for r in range(args.rounds):
@@ -115,8 +115,8 @@ def main(argv=None) -> int:
         print(f"  {name:12s} {1 / med:7.3f} steps/s (median; best {1 / min(seconds[name]):.3f})  "
               f"{statistics.median(base) / med:.3f}x {names[0]}; median of the rounds' ratios {paired:.3f}x")
     if args.json:
-        Path(args.json).write_text(json.dumps({"preset": args.preset, "size": args.size, "steps": args.steps, "rounds": args.rounds,
-                                               "variants": rows}, indent=1))
+        Path(args.json).write_text(json.dumps({"preset": args.preset, "size": args.size, "steps": args.steps,
+                                               "rounds": args.rounds, "variants": rows}, indent=1))
     return 0
 
 

@@ -100,6 +100,8 @@ def main(argv=None) -> int:
     p.add_argument("--torch-threads", type=int, default=len(os.sched_getaffinity(0)),
                    help="torch intra-op threads (default: the cores this process may run on)")
     args = p.parse_args(argv)
+    if args.torch and args.variant != "committed":
+        p.error("--variant changes ltdt_jax's step; the reference's (--torch) has no variants")
     if args.torch:
         return profile_torch(args)
 
