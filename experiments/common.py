@@ -334,6 +334,13 @@ def check_inputs(args) -> None:
         check_model_available(args.encoder)
     except EncoderError as err:
         raise UsageError(f"--encoder {args.encoder}: {err}") from None
+    if args.env == "alfworld":  # evaluation steps the games, whatever the training data
+        from envs.alfworld.data import NoGamesError, check_games_available
+
+        try:
+            check_games_available()
+        except NoGamesError as err:
+            raise UsageError(f"--env alfworld: {err}") from None
     if getattr(args, "teacher", None) is not None:
         check_teacher(args)
     mode = getattr(args, "disturb_mode", None)
@@ -1042,12 +1049,13 @@ def line_figure(rows: list[dict], x_key: str, series_key: str | None, metric: st
 def expected_errors() -> tuple[type[BaseException], ...]:
     """The failures a command reports in one line (exit code 1): their messages say what is wrong,
     where, and how to fix it. Anything else is a bug and keeps its traceback."""
+    from envs.alfworld.data import NoGamesError
     from envs.language import PoolError
     from ltdt_jax.data import DatasetError
     from ltdt_jax.embedding import EncoderError
     from ltdt_jax.errors import RunError
 
-    return PoolError, DatasetError, EncoderError, RunError
+    return PoolError, DatasetError, EncoderError, RunError, NoGamesError
 
 
 def main_guard(run: Callable[[Sequence[str] | None], Any], argv=None):

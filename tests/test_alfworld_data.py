@@ -8,23 +8,40 @@ from envs.alfworld import data
 
 
 def sample_archive():
-    for path in data.sample_archive_candidates():
-        if path.is_file():
-            return path
-    pytest.skip("the ALFWorld sample archive (shared/data/alfworld) is not on this machine")
+    """The sample that ships inside the package (no other copy is looked for by default)."""
+    return data.SAMPLE_DIR / data.SAMPLE_ARCHIVE
+
+
+def test_the_sample_ships_inside_the_package_with_its_licence(monkeypatch):
+    monkeypatch.delenv("LTDT_ALFWORLD_SAMPLE", raising=False)
+    assert data.sample_archive_candidates() == [sample_archive()]
+    assert sample_archive().is_file() and Path(data.__file__).parent in sample_archive().parents
+    licence = (data.SAMPLE_DIR / "LICENSE").read_text()
+    assert "MIT License" in licence and "ALFWorld" in licence and "ALFRED" in licence
 
 
 def test_no_games_error_says_where_it_looked_and_both_ways_to_get_games(tmp_path, monkeypatch):
     monkeypatch.setenv("ALFWORLD_DATA", str(tmp_path / "empty"))
     monkeypatch.setenv("LTDT_ALFWORLD_CACHE", str(tmp_path / "cache"))
     monkeypatch.setattr(data, "sample_archive_candidates", lambda: [tmp_path / "nowhere" / data.SAMPLE_ARCHIVE])
-    with pytest.raises(data.NoGamesError) as err:
-        data.find_data_root()
-    message = str(err.value)
-    assert str(tmp_path / "empty") in message and str(tmp_path / "cache") in message
-    assert str(tmp_path / "nowhere") in message
-    assert "alfworld-download" in message and "ALFWORLD_DATA" in message
-    assert "LTDT_ALFWORLD_SAMPLE" in message and "setup_data" in message
+    for look in (data.find_data_root, data.check_games_available):
+        with pytest.raises(data.NoGamesError) as err:
+            look()
+        message = str(err.value)
+        assert "\n" not in message
+        assert str(tmp_path / "empty") in message and str(tmp_path / "cache") in message
+        assert str(tmp_path / "nowhere") in message
+        assert "alfworld-download" in message and "ALFWORLD_DATA" in message
+        assert "LTDT_ALFWORLD_SAMPLE" in message and "setup_data" in message
+    assert not (tmp_path / "cache").exists()  # looking wrote nothing
+
+
+def test_checking_for_games_unpacks_nothing(tmp_path, monkeypatch):
+    monkeypatch.delenv("ALFWORLD_DATA", raising=False)
+    monkeypatch.delenv("LTDT_ALFWORLD_SAMPLE", raising=False)
+    monkeypatch.setenv("LTDT_ALFWORLD_CACHE", str(tmp_path / "cache"))
+    data.check_games_available()
+    assert not (tmp_path / "cache").exists()
 
 
 @pytest.fixture(scope="module")

@@ -4,11 +4,11 @@ Two sources, tried in this order (``find_data_root``):
 
 1. ``$ALFWORLD_DATA`` when it holds ``json_2.1.1/`` with games: the full data that
    ``alfworld-download`` fetches (3,553 train, 140 valid_seen, 134 valid_unseen games).
-2. The sample archive shipped in ``shared/data/alfworld/`` (264 real games of task types 1, 3, 4),
-   unpacked once into the cache (``$LTDT_ALFWORLD_CACHE``, default ``~/.cache/ltdt_jax/alfworld``)
-   as ``json_2.1.1/{train,valid_seen,valid_unseen}`` (its ``valid_train`` folder becomes ``train``).
-   The archive is looked for at ``$LTDT_ALFWORLD_SAMPLE`` (the archive or its folder), then
-   ``<repo>/../shared/data/alfworld`` and ``/work/shared/data/alfworld``.
+2. The sample archive that ships inside this package, ``envs/alfworld/sample/`` (264 real games of
+   task types 1, 3, 4; MIT licence, see its LICENSE), unpacked once into the cache
+   (``$LTDT_ALFWORLD_CACHE``, default ``~/.cache/ltdt_jax/alfworld``) as
+   ``json_2.1.1/{train,valid_seen,valid_unseen}`` (its ``valid_train`` folder becomes ``train``).
+   ``$LTDT_ALFWORLD_SAMPLE`` (the archive or its folder) names another copy of it.
 
 The grammar fix. The json_2.1.1 games write "put X in/on Y", while the hand-coded expert of
 alfworld 0.4 proposes "move X to Y", which such a game does not admit (so the expert falls back to
@@ -67,8 +67,8 @@ class NoGamesError(FileNotFoundError):
     """No ALFWorld games were found; the message says where we looked and how to get games."""
 
 
-def repo_root() -> Path:
-    return Path(__file__).resolve().parents[2]
+# The sample ships as package data (pyproject.toml), so it is found in editable and wheel installs.
+SAMPLE_DIR = Path(__file__).resolve().parent / "sample"
 
 
 def cache_dir() -> Path:
@@ -76,13 +76,13 @@ def cache_dir() -> Path:
 
 
 def sample_archive_candidates() -> list[Path]:
-    """Where the shipped sample archive may be, most specific first."""
+    """Where the sample archive may be, most specific first: ``$LTDT_ALFWORLD_SAMPLE``, then the
+    copy inside this package."""
     candidates = []
     if os.environ.get("LTDT_ALFWORLD_SAMPLE"):
         given = Path(os.environ["LTDT_ALFWORLD_SAMPLE"]).expanduser()
         candidates.append(given if given.suffix == ".xz" else given / SAMPLE_ARCHIVE)
-    candidates.append(repo_root().parent / "shared" / "data" / "alfworld" / SAMPLE_ARCHIVE)
-    candidates.append(Path("/work/shared/data/alfworld") / SAMPLE_ARCHIVE)
+    candidates.append(SAMPLE_DIR / SAMPLE_ARCHIVE)
     return candidates
 
 
@@ -91,40 +91,58 @@ def _has_games(root: Path) -> bool:
     return base.is_dir() and any(base.glob("*/*/*/game.tw-pddl"))
 
 
-def _how_to_get_games(looked: Sequence[str]) -> str:
-    return (
-        "No ALFWorld games found. Looked in:\n  - " + "\n  - ".join(looked) + "\n"
-        "Get games in either way:\n"
-        "  1. with internet: `pip install alfworld==0.4.2 textworld`, run `alfworld-download`, and set "
-        "ALFWORLD_DATA to the folder it filled (it holds json_2.1.1/);\n"
-        f"  2. offline: put the project's sample archive {SAMPLE_ARCHIVE} in ../shared/data/alfworld/ "
-        "beside the repository (or set LTDT_ALFWORLD_SAMPLE to it) and run "
-        "`python -m envs.alfworld.setup_data`."
-    )
+GET_GAMES = (
+    "set ALFWORLD_DATA to the folder that holds json_2.1.1/ (the full data: `pip install "
+    "alfworld==0.4.2`, then `alfworld-download` with internet), or reinstall this project "
+    f"(`pip install -e .`), whose envs/alfworld/sample/{SAMPLE_ARCHIVE} holds 264 games "
+    "(LTDT_ALFWORLD_SAMPLE names another copy of it); `python -m envs.alfworld.setup_data` then "
+    "says what it finds"
+)
 
 
-def find_data_root(unpack: bool = True) -> Path:
-    """The folder that holds ``json_2.1.1/``: real data, or the unpacked sample (see module doc)."""
+def how_to_get_games(looked: Sequence[str]) -> str:
+    """One paragraph (printed as one line by the commands): where we looked, and the fix."""
+    return f"no ALFWorld games found (looked in: {'; '.join(looked)}). Fix: {GET_GAMES}"
+
+
+def _locate() -> tuple[Path | None, Path | None, list[str]]:
+    """(a folder with games ready, else None; else the sample archive to unpack, or None; where we
+    looked). Reads nothing but file names."""
     looked = []
     env_root = os.environ.get("ALFWORLD_DATA")
     if env_root:
         if _has_games(Path(env_root).expanduser()):
-            return Path(env_root).expanduser()
+            return Path(env_root).expanduser(), None, looked
         looked.append(f"ALFWORLD_DATA={env_root} (no json_2.1.1/*/*/*/game.tw-pddl there)")
     else:
         looked.append("ALFWORLD_DATA (not set)")
     cache = cache_dir()
     if (cache / _READY_MARKER).exists() and _has_games(cache):
-        return cache
+        return cache, None, looked
     looked.append(f"{cache} (the unpacked sample; not there yet)")
     for archive in sample_archive_candidates():
         if archive.is_file():
-            if unpack:
-                return unpack_sample(archive, cache)
-            looked.append(f"{archive} (the sample archive; found, not unpacked)")
-            break
+            return None, archive, looked
         looked.append(f"{archive} (the sample archive; missing)")
-    raise NoGamesError(_how_to_get_games(looked))
+    return None, None, looked
+
+
+def check_games_available() -> None:
+    """Raise ``NoGamesError`` (saying where we looked and how to get games) when neither real data
+    nor the sample is there; unpacks nothing, so commands call it before any work."""
+    root, archive, looked = _locate()
+    if root is None and archive is None:
+        raise NoGamesError(how_to_get_games(looked))
+
+
+def find_data_root() -> Path:
+    """The folder that holds ``json_2.1.1/``: real data, or the sample unpacked on first use."""
+    root, archive, looked = _locate()
+    if root is not None:
+        return root
+    if archive is not None:
+        return unpack_sample(archive, cache_dir())
+    raise NoGamesError(how_to_get_games(looked))
 
 
 @contextlib.contextmanager

@@ -240,7 +240,7 @@ class AlfworldEnv(gymnasium.Env):
             where = self.data_root / "json_2.1.1" if self.data_root else "the given list"
             raise data.NoGamesError(
                 f"no solvable games of task types {list(self.task_types)} in split {split!r} under {where}. "
-                + data._how_to_get_games([str(where)])
+                f"Fix: {data.GET_GAMES}"
             )
 
         self.text_observation = bool(text_observation)

@@ -38,7 +38,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         root = data.find_data_root()
     except data.NoGamesError as err:
-        print(err, file=sys.stderr)
+        print(f"error: {err}", file=sys.stderr)
         return 1
     print(f"ALFWorld games under {root / 'json_2.1.1'}")
     task_types = data.normalise_task_types(args.task_types)

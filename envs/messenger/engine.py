@@ -1,8 +1,8 @@
 """Messenger's rules in NumPy: the world, one tick of dynamics, and the observations, for a batch.
 
 A clean-room reimplementation of the Messenger game (Hanjie, Zhong, Narasimhan, ICML 2021) as the
-LTDT paper uses it, written from the rules in ``shared/reference/env_rules.md`` section A. The
-original runs on the py-vgdl engine; we follow that engine's semantics as section A records them
+LTDT paper uses it, written from a description of its rules, not from its code. The
+original runs on the py-vgdl engine; we follow that engine's semantics as that description records them
 (our tests check the random-policy and expert statistics against the engine's figures):
 
 * Positions live on a half-cell lattice. A VGDL cell is 2 "pixels", the board is 20x20 pixels and
