@@ -261,7 +261,7 @@ def run(argv=None) -> dict:
             "hindsight_after_mistake": hindsight_keys,
             "plus_minus": "standard deviation over training seeds (summary.md); ci95 over seeds and the "
                           "binomial standard error of the pooled proportion are in results.csv",
-            "timings_s": ctx.times.report()}
+            **ctx.protocol(), "timings_s": ctx.times.report()}
     write_outputs(ctx.run_dir, rows, episodes, meta)
     print((ctx.run_dir / "summary.md").read_text())
     return {"run_dir": ctx.run_dir, "rows": rows, "probes": probes}

@@ -164,6 +164,10 @@ def test_smoke_run_writes_every_output_and_resumes(tmp_path):
     assert all(0 <= r["correct_mean"] <= 100 and r["probes"] == 3 for r in rows)
     results = json.loads((tmp_path / "results.json").read_text())
     assert len(results["episodes"]) == 2 * 3 * 3  # settings x mistakes x runs, one seed
+    # the protocol, as every command's results.json records it
+    protocol = {"eval_task_sets": {}, "train_silence": 0.0, "part_drop": 0.0, "pad_language": "masked",
+                "readout": "language", "state_norm": "data", "adapt_lr": None, "eval_pool": str(SPEC.pool_path)}
+    assert {k: results.get(k) for k in protocol} == protocol
     summary = (tmp_path / "summary.md").read_text()
     assert "| Navigation |" in summary and "Template Hindsight" in summary and "37.6 ± 0.3" in summary
     # the template-H agent heard the comment on its mistake; the no-language agent heard nothing
