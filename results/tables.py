@@ -1,7 +1,8 @@
-"""Print the README's result tables from the committed result folders under results/.
+"""Print the result tables from the committed result folders under results/.
 
     python results/tables.py            # every table
-    python results/tables.py rq1        # the tables of one command
+    python results/tables.py rq1 claims # some of them, by name (TABLES below)
+    python results/tables.py --update   # refill the tables in results/README.md and README.md
 
 Each folder holds a command's results.json (rows with success_mean / success_ci95 over runs) and
 command.txt (the command line, wall time and peak RSS that results/sweep.sh recorded).
@@ -9,6 +10,7 @@ command.txt (the command line, wall time and peak RSS that results/sweep.sh reco
 from __future__ import annotations
 
 import json
+import re
 import sys
 from pathlib import Path
 
@@ -25,7 +27,14 @@ def load(name: str):
     # "total wall" (where a run was resumed after a kill) is the sum of its parts
     total = [l.removeprefix("total wall ") for l in lines if l.startswith("total wall ")]
     wall = total[0] if total else lines[1].removeprefix("wall ")
-    return results, {"command": lines[0], "wall": wall, "rss": lines[2].removeprefix("peak RSS ")}
+    # sweep.sh divides /usr/bin/time's maximum RSS (KiB) by 1,048,576: GiB, whatever the file says
+    rss = re.sub(r" GB\b", " GiB", lines[2].removeprefix("peak RSS "))
+    return results, {"command": lines[0], "wall": wall, "rss": rss}
+
+
+def where(*names: str) -> str:
+    """The folder column: the result folders a row was read from."""
+    return ", ".join(f"`{name}/`" for name in names)
 
 
 def cell(row: dict, metric: str = "success") -> str:
@@ -58,7 +67,7 @@ def env_label(results: dict) -> str:
 
 def rq1_table() -> list[str]:
     out = ["| environment | train silence | runs x episodes | " + " | ".join(LABELS[s] for s in ORDER["rq1"])
-           + " | wall, peak RSS |", "|---" * (len(ORDER["rq1"]) + 4) + "|"]
+           + " | wall, peak RSS | folder |", "|---" * (len(ORDER["rq1"]) + 5) + "|"]
     seen = set()
     for folder in sorted(HERE.glob("rq1-*/results.json")):
         results, info = load(folder.parent.name)
@@ -74,7 +83,7 @@ def rq1_table() -> list[str]:
         if row in seen:  # a later command that reused this run's agents and evaluations (e.g. its --voice-pool rerun)
             continue
         seen.add(row)
-        out.append(row + f" | {minutes(info['wall'])}, {info['rss']} |")
+        out.append(row + f" | {minutes(info['wall'])}, {info['rss']} | {where(folder.parent.name)} |")
     return out
 
 
@@ -86,13 +95,13 @@ def training_options(results: dict) -> str:
 
 
 def voice_runs():
-    """(results, robustness) of every rq1 or voice-* folder run with --voice-pool and no
+    """(folder, results, robustness) of every rq1 or voice-* folder run with --voice-pool and no
     training option."""
     for folder in sorted(HERE.glob("rq1-*/results.json")) + sorted(HERE.glob("voice-*/results.json")):
         results, _ = load(folder.parent.name)
         rob = results.get("robustness")
         if rob and "pool_hf" in rob and not training_options(results):
-            yield results, rob
+            yield folder.parent.name, results, rob
 
 
 def voice_table() -> list[str]:
@@ -100,16 +109,17 @@ def voice_table() -> list[str]:
     language under the pool's own test split and under the new voice, and pool H+F's robustness
     fraction."""
     out = ["| environment | train silence | no language, own / new voice | pool H+F, own / new voice "
-           "| gain over none, own / new voice | robustness fraction |", "|---" * 6 + "|"]
+           "| gain over none, own / new voice | robustness fraction | folder |", "|---" * 7 + "|"]
     rows = []
-    for results, rob in voice_runs():
+    for name, results, rob in voice_runs():
         none, pool = rob["none"], rob["pool_hf"]
         pair = lambda a, b: f"{a['mean']:.2f} ± {a['ci95']:.2f} / {b['mean']:.2f} ± {b['ci95']:.2f}"
         fraction = "undefined (no gain on the own split)" if pool["fraction"] is None else f"{pool['fraction']:.2f}"
         silence = results.get("train_silence", 0)
         rows.append(((results["env"], silence),
                      f"| {env_label(results)} | {silence} | {pair(none['success_own'], none['success_voice'])} | "
-                     f"{pair(pool['success_own'], pool['success_voice'])} | {pair(pool['gain_own'], pool['gain_voice'])} | {fraction} |"))
+                     f"{pair(pool['success_own'], pool['success_voice'])} | {pair(pool['gain_own'], pool['gain_voice'])} | {fraction} "
+                     f"| {where(name)} |"))
     return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
 
 
@@ -120,9 +130,10 @@ def voice_settings_table() -> list[str]:
     interval above 0), "no clear gain" where not; blank where a run did not evaluate that setting
     under the new voice."""
     settings = ORDER["rq1"]
-    out = ["| environment | train silence | " + " | ".join(LABELS[s] for s in settings) + " |", "|---" * (len(settings) + 2) + "|"]
+    out = ["| environment | train silence | " + " | ".join(LABELS[s] for s in settings) + " | folder |",
+           "|---" * (len(settings) + 3) + "|"]
     rows = []
-    for results, rob in voice_runs():
+    for name, results, rob in voice_runs():
 
         def cells(setting):
             r = rob.get(setting)
@@ -137,7 +148,7 @@ def voice_settings_table() -> list[str]:
 
         silence = results.get("train_silence", 0)
         rows.append(((results["env"], silence),
-                     f"| {env_label(results)} | {silence} | " + " | ".join(cells(s) for s in settings) + " |"))
+                     f"| {env_label(results)} | {silence} | " + " | ".join(cells(s) for s in settings) + f" | {where(name)} |"))
     return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
 
 
@@ -146,7 +157,7 @@ def options_table() -> list[str]:
     (the voice-* folders, which train only no language and pool H+F), beside the paper's default
     (the rq1 folder of the same environment and train silence)."""
     out = ["| environment | train silence | training option | pool H+F, own split | pool H+F, new voice "
-           "| robustness fraction | wall, peak RSS |", "|---" * 7 + "|"]
+           "| robustness fraction | wall, peak RSS | folder |", "|---" * 8 + "|"]
     default = "paper default (clean sentences)"
     runs = [(f, default) for f in sorted(HERE.glob("rq1-*/results.json"))]
     runs += [(f, None) for f in sorted(HERE.glob("voice-*/results.json"))]
@@ -163,7 +174,8 @@ def options_table() -> list[str]:
         silence = results.get("train_silence", 0)
         rows.append((results["env"], silence, label != default,
                      f"| {env_label(results)} | {silence} | {label} | {own['mean']:.2f} ± {own['ci95']:.2f} "
-                     f"| {voice['mean']:.2f} ± {voice['ci95']:.2f} | {fraction} | {minutes(info['wall'])}, {info['rss']} |"))
+                     f"| {voice['mean']:.2f} ± {voice['ci95']:.2f} | {fraction} | {minutes(info['wall'])}, {info['rss']} "
+                     f"| {where(folder.parent.name)} |"))
     return out + [r[-1] for r in sorted(rows, key=lambda r: r[:3])]  # per environment and silence, the default first
 
 
@@ -171,7 +183,7 @@ def difficulty_table() -> list[str]:
     """One row per difficulty folder: the quadratic fit of efficiency gain on difficulty and the
     shape it describes (the paper's: a rise, then a decline, i.e. a concave fit peaking inside)."""
     out = ["| environment | train silence | configurations (left out: no expert length) | fit a x^2 + b x + c "
-           "| shape over the observed difficulties | wall, peak RSS |", "|---" * 6 + "|"]
+           "| shape over the observed difficulties | wall, peak RSS | folder |", "|---" * 7 + "|"]
     for folder in sorted(HERE.glob("difficulty-*/results.json")):
         results, info = load(folder.parent.name)
         a, b, c = results["quadratic_fit"]
@@ -186,7 +198,8 @@ def difficulty_table() -> list[str]:
             shape = f"{'rising' if rising else 'falling'} throughout ({kind}, vertex at {vertex:.2f})"
         out.append(f"| {env_label(results)} | {results.get('train_silence', 0)} | {results['configurations']} "
                    f"({results.get('configurations_without_expert_length', 0)}; --configuration {results.get('configuration', 'label')}) "
-                   f"| {a:+.2f} x^2 {b:+.2f} x {c:+.2f} | {shape} | {minutes(info['wall'])}, {info['rss']} |")
+                   f"| {a:+.2f} x^2 {b:+.2f} x {c:+.2f} | {shape} | {minutes(info['wall'])}, {info['rss']} "
+                   f"| {where(folder.parent.name)} |")
     return out
 
 
@@ -198,11 +211,11 @@ def line_table(command: str, x_key: str) -> list[str]:
         rows = results["rows"]
         if not out:
             out += ["| environment | train silence | runs x episodes | " + " | ".join(f"{x_key} = {r[x_key]}" for r in rows)
-                    + " | wall, peak RSS |", "|---" * (len(rows) + 4) + "|"]
+                    + " | wall, peak RSS | folder |", "|---" * (len(rows) + 5) + "|"]
         mode = f", disturbed: {results['disturb_mode']}" if results.get("disturb_mode") else ""
         out.append(f"| {results['env']}{mode} | {results.get('train_silence', 0)} | "
                    f"{rows[0]['runs']} x {rows[0]['episodes_per_run']} | " + " | ".join(cell(r) for r in rows)
-                   + f" | {minutes(info['wall'])}, {info['rss']} |")
+                   + f" | {minutes(info['wall'])}, {info['rss']} | {where(folder.parent.name)} |")
     return out
 
 
@@ -217,22 +230,23 @@ def rq2_table(metric: str = "success") -> list[str]:
         results, info = load(folder.parent.name)
         size = len(results["seeds"]) * results["eval_episodes"]
         group = groups.setdefault((results["env"] + variant(results), results.get("train_silence", 0), -size),
-                                  {"rows": {}, "costs": []})
+                                  {"rows": {}, "costs": [], "folders": []})
         for r in results["rows"]:
             group["rows"].setdefault(r["setting"], {})[r["shots"]] = r
         shots_here = "/".join(str(n) for n in results["shots"])
         group["costs"].append(f"{shots_here} shots: {minutes(info['wall'])}, {info['rss']}")
+        group["folders"].append(folder.parent.name)
     shots = sorted({n for g in groups.values() for rows in g["rows"].values() for n in rows})
     out = ["| environment | train silence | pre-training language | runs x episodes | "
-           + " | ".join(f"{n} shots" for n in shots) + " | wall, peak RSS |", "|---" * (len(shots) + 5) + "|"]
+           + " | ".join(f"{n} shots" for n in shots) + " | wall, peak RSS | folder |", "|---" * (len(shots) + 6) + "|"]
     for (env, silence, _), group in sorted(groups.items()):
         order = [s for s in ORDER["rq2"] if s in group["rows"]]  # folders may split them
         order += [s for s in group["rows"] if s not in order]
         for i, (setting, rows) in enumerate((s, group["rows"][s]) for s in order):
             first = next(iter(rows.values()))
-            cost = "; ".join(group["costs"]) if i == 0 else ""
+            cost, folders = ("; ".join(group["costs"]), where(*group["folders"])) if i == 0 else ("", "")
             out.append(f"| {env} | {silence} | {LABELS[setting]} | {first['runs']} x {first['episodes_per_run']} | "
-                       + " | ".join(cell(rows[n], metric) if n in rows else "" for n in shots) + f" | {cost} |")
+                       + " | ".join(cell(rows[n], metric) if n in rows else "" for n in shots) + f" | {cost} | {folders} |")
     return out
 
 
@@ -241,7 +255,7 @@ def aligned_table() -> list[str]:
     own training language, then with the online teacher, "aligned / online"."""
     columns = ("none", "template_h", "template_f", "template_hf", "pool_h", "pool_f", "pool_hf")  # RQ1's and RQ2's
     out = ["| environment | rq | train silence | runs x episodes | " + " | ".join(LABELS[s] for s in columns)
-           + " | wall, peak RSS |", "|---" * (len(columns) + 5) + "|"]
+           + " | wall, peak RSS | folder |", "|---" * (len(columns) + 6) + "|"]
     rows_out = []
     for folder in sorted(HERE.glob("aligned-*/results.json")):
         results, info = load(folder.parent.name)
@@ -257,31 +271,343 @@ def aligned_table() -> list[str]:
         rq = f"{results['rq']}" + (f" ({shots} shots)" if results["rq"] == 2 else "")
         rows_out.append(((results["env"], results["rq"], results.get("train_silence", 0)),
                          f"| {results['env']} | {rq} | {results.get('train_silence', 0)} | {first['runs']} x {first['episodes_per_run']} | "
-                         + " | ".join(cells) + f" | {minutes(info['wall'])}, {info['rss']} |"))
+                         + " | ".join(cells) + f" | {minutes(info['wall'])}, {info['rss']} | {where(folder.parent.name)} |"))
     return out + [r for _, r in sorted(rows_out, key=lambda r: r[0])]
 
 
+def flag(command: str, name: str, default=None):
+    """A flag's value on a command line (``--train-silence 0.7``), or ``default``."""
+    words = command.split()
+    return next((value for word, value in zip(words, words[1:]) if word == name), default)
+
+
+MISTAKES = {"navigation": "Navigation", "pick_drop": "Object Pick/Drop", "bin": "Bin manipulation"}
+
+
+def hindsight_table() -> list[str]:
+    """One row per hindsight_mistakes folder and mistake type: how often (%) the agent's next action
+    after a forced mistake is the expert's, no language against template H (± the standard
+    deviation over the training seeds, as the paper's table), beside the paper's figures."""
+    out = ["| train silence | mistake type | no language (%) | template H (%) | paper no language | paper template H "
+           "| runs x probes | wall, peak RSS | folder |", "|---" * 9 + "|"]
+    for folder in sorted(HERE.glob("hindsight_mistakes-*/results.json")):
+        results, info = load(folder.parent.name)
+        rows = {(r["mistake"], r["agent"]): r for r in results["rows"]}
+        for i, (mistake, label) in enumerate(MISTAKES.items()):
+            none, hind = rows[mistake, "none"], rows[mistake, "template_h"]
+            pct = lambda r: f"{r['correct_mean']:.1f} ± {r['correct_std']:.1f}"
+            cost = f"{minutes(info['wall'])}, {info['rss']}" if i == 0 else ""
+            out.append(f"| {results.get('train_silence', flag(info['command'], '--train-silence', 0.0))} | {label} "
+                       f"| {pct(none)} | {pct(hind)} | {none['paper_mean']} ± {none['paper_pm']} "
+                       f"| {hind['paper_mean']} ± {hind['paper_pm']} | {none['runs']} x {none['probes']} | {cost} "
+                       f"| {where(folder.parent.name) if i == 0 else ''} |")
+    return out
+
+
+# -- the paper's claims, each checked by one rule against the committed results -------------------
+
+ENVS = ("homegrid", "messenger", "metaworld", "alfworld")
+SILENCES = (0.0, 0.7)
+
+
+def folder_name(command: str, env: str, silence: float) -> str:
+    """The folder of a command's default run: ``rq1-homegrid``, ``rq1-homegrid-s0.7``."""
+    return f"{command}-{env}" + ("-s0.7" if silence else "")
+
+
+def loaded(name: str):
+    return load(name)[0] if (HERE / name / "results.json").is_file() else None
+
+
+def size(results: dict) -> str:
+    """Runs x episodes (hindsight_mistakes: x probes per mistake type)."""
+    return f"{len(results['seeds'])} x {results.get('eval_episodes', results.get('runs_per_mistake'))}"
+
+
+def stat(row: dict, metric: str = "success") -> tuple[float, float]:
+    return row[f"{metric}_mean"], row[f"{metric}_ci95"]
+
+
+def versus(a: tuple[float, float], b: tuple[float, float]) -> str:
+    """Whether a (mean, 95% half-width) is above b: "holds" with the intervals apart, "holds, CIs
+    overlap" above in mean only, "fails, CIs overlap" at or below in mean only, "fails" with the
+    intervals apart."""
+    apart = a[0] - a[1] > b[0] + b[1] or b[0] - b[1] > a[0] + a[1]
+    return ("holds" if a[0] > b[0] else "fails") + ("" if apart else ", CIs overlap")
+
+
+def rq1_rows(env: str, silence: float):
+    results = loaded(folder_name("rq1", env, silence))
+    if results is None:
+        return None, None
+    rows = {r["setting"]: r for r in results["rows"] if r.get("wording", "own split") == "own split"}
+    return results, rows
+
+
+def claim_rq1_pool_best(env, silence):
+    results, rows = rq1_rows(env, silence)
+    if results is None:
+        return None
+    best = max((s for s in rows if s != "pool_hf"), key=lambda s: rows[s]["success_mean"])
+    return results, (f"{versus(stat(rows['pool_hf']), stat(rows[best]))} (pool H+F {rows['pool_hf']['success_mean']:.2f} "
+                     f"vs {LABELS[best]} {rows[best]['success_mean']:.2f})")
+
+
+def claim_rq1_hf_above_none(env, silence):
+    results, rows = rq1_rows(env, silence)
+    if results is None or "template_hf" not in rows:
+        return None
+    return results, (f"{versus(stat(rows['template_hf']), stat(rows['none']))} (template H+F "
+                     f"{rows['template_hf']['success_mean']:.2f} vs none {rows['none']['success_mean']:.2f})")
+
+
+def claim_rq1_hf_above_parts(env, silence):
+    results, rows = rq1_rows(env, silence)
+    if results is None or "template_hf" not in rows:
+        return None
+    part = max(("template_h", "template_f"), key=lambda s: rows[s]["success_mean"])
+    return results, (f"{versus(stat(rows['template_hf']), stat(rows[part]))} (template H+F "
+                     f"{rows['template_hf']['success_mean']:.2f} vs {LABELS[part]} {rows[part]['success_mean']:.2f})")
+
+
+def rq2_groups() -> dict[tuple[str, float], tuple[dict, dict]]:
+    """Per (environment, train silence): the largest-protocol RQ2 results of the default options,
+    its rows by (setting, shots) merged over the folders that split them (as ``rq2_table``)."""
+    best: dict = {}
+    for folder in sorted(HERE.glob("rq2-*/results.json")):
+        results, info = load(folder.parent.name)
+        if variant(results, info["command"]):
+            continue
+        key = (results["env"], float(results.get("train_silence", 0)))
+        n = len(results["seeds"]) * results["eval_episodes"]
+        if key in best and best[key][0] > n:
+            continue
+        if key not in best or best[key][0] < n:
+            best[key] = (n, results, {})
+        best[key][2].update({(r["setting"], r["shots"]): r for r in results["rows"]})
+    return {key: (results, rows) for key, (_, results, rows) in best.items()}
+
+
+def claim_rq2_pool_adapts_best(env, silence):
+    group = rq2_groups().get((env, silence))
+    if group is None:
+        return None
+    results, rows = group
+    shots = sorted(n for s, n in rows if s == "pool_hf" and n > 0)
+    verdicts, figures = [], []
+    for n in shots:
+        best = max((s for s, m in rows if m == n and s != "pool_hf"), key=lambda s: rows[s, n]["success_mean"])
+        verdicts.append(versus(stat(rows["pool_hf", n]), stat(rows[best, n])))
+        figures.append((rows["pool_hf", n]["success_mean"], LABELS[best], rows[best, n]["success_mean"]))
+    if len(set(verdicts)) == 1:
+        summary = verdicts[0]
+    elif all(v.endswith("CIs overlap") for v in verdicts):
+        summary = "CIs overlap at every count"
+    else:
+        summary = "; ".join(f"{v} at {n}" for v, n in zip(verdicts, shots))
+    others = {label for _, label, _ in figures}
+    versus_text = (" / ".join(f"{b:.2f}" for _, _, b in figures) + f" ({others.pop()})" if len(others) == 1
+                   else " / ".join(f"{b:.2f} ({label})" for _, label, b in figures))
+    return results, (f"{summary} ({'/'.join(str(n) for n in shots)} shots: pool H+F "
+                     + " / ".join(f"{a:.2f}" for a, _, _ in figures) + f" vs best other {versus_text})")
+
+
+def claim_frequency_rises(env, silence):
+    results = loaded(folder_name("frequency", env, silence))
+    if results is None:
+        return None
+    rows = sorted(results["rows"], key=lambda r: r["p"])
+    peak = max(rows, key=lambda r: r["success_mean"])
+    shape = "" if peak is rows[-1] else f", peak at p = {peak['p']:g} ({peak['success_mean']:.2f})"
+    return results, (f"{versus(stat(rows[-1]), stat(rows[0]))} (p = 0: {rows[0]['success_mean']:.2f} -> "
+                     f"p = 1: {rows[-1]['success_mean']:.2f}{shape})")
+
+
+def claim_frequency_p0_about_none(env, silence):
+    results = loaded(folder_name("frequency", env, silence))
+    _, rq1 = rq1_rows(env, silence)
+    if results is None or rq1 is None:
+        return None
+    p0 = min(results["rows"], key=lambda r: r["p"])
+    (a, da), (b, db) = stat(p0), stat(rq1["none"])
+    verdict = "holds, CIs overlap" if abs(a - b) <= da + db else "fails"
+    return results, f"{verdict} (pool H+F at p = 0 {a:.2f} ± {da:.2f} vs none {b:.2f} ± {db:.2f}, RQ1's)"
+
+
+def claim_corrupted(env, silence):
+    results = loaded(folder_name("corrupted", env, silence))
+    if results is None:
+        return None
+    rows = {r["condition"]: r for r in results["rows"]}
+    disturbed, none = rows["Pool H+F / disturbed"], rows["No Language / empty"]
+    return results, (f"{versus(stat(disturbed), stat(none))} (disturbed pool H+F {disturbed['success_mean']:.2f} "
+                     f"vs none {none['success_mean']:.2f})")
+
+
+def aligned_rows(env, silence):
+    results = loaded(folder_name("aligned", env, silence))
+    if results is None:
+        return None, None, None, None
+    rows = {(r["setting"], r["evaluation"]): r for r in results["rows"]}
+    aligned = next(e for _, e in rows if e.startswith("aligned"))
+    online = next(e for _, e in rows if not e.startswith("aligned"))
+    return results, rows, aligned, online
+
+
+def claim_aligned_improves(env, silence):
+    results, rows, aligned, online = aligned_rows(env, silence)
+    if results is None:
+        return None
+    settings = [s for s, e in rows if e == aligned and s != "none"]
+    worse = [s for s in settings if rows[s, aligned]["success_mean"] <= rows[s, online]["success_mean"]]
+    verdict = "holds" if not worse else f"holds for {len(settings) - len(worse)} of {len(settings)}"
+    return results, verdict + "".join(
+        f"; not {LABELS[s]} ({rows[s, online]['success_mean']:.2f} -> {rows[s, aligned]['success_mean']:.2f})" for s in worse)
+
+
+def claim_aligned_below_pool(env, silence):
+    results, rows, aligned, online = aligned_rows(env, silence)
+    if results is None:
+        return None
+    best = max((s for s, e in rows if e == aligned and s != "pool_hf"), key=lambda s: rows[s, aligned]["success_mean"])
+    return results, (f"{versus(stat(rows['pool_hf', online]), stat(rows[best, aligned]))} (pool H+F online "
+                     f"{rows['pool_hf', online]['success_mean']:.2f} vs aligned {LABELS[best]} "
+                     f"{rows[best, aligned]['success_mean']:.2f})")
+
+
+def claim_new_voice(env, silence):
+    runs = [(results, rob) for _, results, rob in voice_runs()
+            if results["env"] == env and float(results.get("train_silence", 0)) == silence]
+    if not runs:
+        return None
+    results, rob = max(runs, key=lambda run: len(run[0]["seeds"]) * run[0]["eval_episodes"])
+    pool = rob["pool_hf"]
+    gain = pool["gain_own"]
+    if gain["mean"] - gain["ci95"] <= 0 or pool["fraction"] is None:
+        return results, f"no clear gain to keep (gain over none on the own split {gain['mean']:+.2f} ± {gain['ci95']:.2f})"
+    return results, f"{'holds' if pool['fraction'] >= 0.9 else 'fails'} (robustness fraction {pool['fraction']:.2f})"
+
+
+def claim_difficulty(env, silence):
+    results = loaded(folder_name("difficulty", env, silence))
+    if results is None:
+        return None
+    a, b, _ = results["quadratic_fit"]
+    xs = [r["difficulty"] for r in results["rows"]]
+    vertex = -b / (2 * a) if a else float("nan")
+    holds = a < 0 and min(xs) < vertex < max(xs)
+    return results, ("holds (concave, peak at " if holds else "fails (" + ("concave" if a < 0 else "convex")
+                     + ", vertex at ") + f"{vertex:.2f})"
+
+
+def claim_hindsight(env, silence):
+    if env != "homegrid":
+        return None
+    results = loaded(folder_name("hindsight_mistakes", env, silence))
+    if results is None:
+        return None
+    rows = {(r["mistake"], r["agent"]): r for r in results["rows"]}
+    none, hind = rows["navigation", "none"], rows["navigation", "template_h"]
+    verdict = versus(stat(hind, "correct"), stat(none, "correct"))
+    return results, f"{verdict} ({hind['correct_mean']:.1f} vs {none['correct_mean']:.1f} %)"
+
+
+CLAIMS = (
+    ("RQ1: pool H+F best", claim_rq1_pool_best),
+    ("RQ1: template H+F above no language", claim_rq1_hf_above_none),
+    ("RQ1: template H+F above template H and template F", claim_rq1_hf_above_parts),
+    ("RQ2: pool H+F pre-training adapts best", claim_rq2_pool_adapts_best),
+    ("frequency: success rises with p", claim_frequency_rises),
+    ("frequency: at p = 0 pool H+F about no language", claim_frequency_p0_about_none),
+    ("corrupted: disturbed pool H+F beats no language", claim_corrupted),
+    ("aligned: aligning the language improves every type", claim_aligned_improves),
+    ("aligned: no aligned setting beats pool H+F under the online teacher", claim_aligned_below_pool),
+    ("new voice: pool H+F keeps at least 0.9 of its gain", claim_new_voice),
+    ("difficulty: the gain rises, then declines with difficulty", claim_difficulty),
+    ("hindsight: template H corrects a navigation mistake more often", claim_hindsight),
+)
+
+
+def verdict_cell(rule, env: str, silence: float) -> str:
+    """A rule's verdict with its figures, and the runs x episodes where they are not 5 x 100."""
+    found = rule(env, silence)
+    if found is None:
+        return "not run"
+    results, text = found
+    return text if size(results) == "5 x 100" else f"{text} [{size(results)}]"
+
+
+def claims_table() -> list[str]:
+    """Every claim of the paper checked by its rule (above) in every environment, trained without
+    and with silence (0.7), from each command's default folder; "holds"/"fails" with the 95%
+    intervals apart, "CIs overlap" where they do not; [5 x 20] marks a check below the protocol."""
+    columns = [(env, silence) for env in ENVS for silence in SILENCES]
+    out = ["| claim (paper) | " + " | ".join(f"{env}, silence {silence:g}" for env, silence in columns) + " |",
+           "|---" * (len(columns) + 1) + "|"]
+    for claim, rule in CLAIMS:
+        out.append(f"| {claim} | " + " | ".join(verdict_cell(rule, env, silence) for env, silence in columns) + " |")
+    return out
+
+
+def headline_table() -> list[str]:
+    """The two research questions per environment, as in ``claims_table``, with the folders."""
+    out = ["| environment | RQ1: pool H+F best (no silence training) | RQ1, silence training 0.7 "
+           "| RQ2: pool H+F adapts best (no silence training) | RQ2, silence training 0.7 |", "|---" * 5 + "|"]
+    for env in ENVS:
+        out.append(f"| {env} | " + " | ".join(verdict_cell(rule, env, silence) for rule in
+                                              (claim_rq1_pool_best, claim_rq2_pool_adapts_best)
+                                              for silence in SILENCES) + " |")
+    return out
+
+
+TABLES = {
+    "rq1": rq1_table, "voice": voice_table, "voice-settings": voice_settings_table, "options": options_table,
+    "rq2": rq2_table, "rq2-return": lambda: rq2_table("return"),
+    "frequency": lambda: line_table("frequency", "p"), "corrupted": lambda: line_table("corrupted", "condition"),
+    "aligned": aligned_table, "difficulty": difficulty_table, "hindsight": hindsight_table,
+    "claims": claims_table, "headline": headline_table,
+}
+
+
+def render(name: str) -> str:
+    """Table ``name`` as printed: its lines, without a trailing newline."""
+    return "\n".join(TABLES[name]())
+
+
+# The documents that show tables hold each between a pair of markers, filled by --update.
+DOCUMENTS = (HERE / "README.md", HERE.parent / "README.md")
+BLOCK = re.compile(r"(<!-- tables.py (?P<name>[a-z0-9-]+) -->\n)(?P<table>.*?)(<!-- /tables.py -->)", re.S)
+
+
+def fill(text: str) -> str:
+    """``text`` with every marked block holding what ``render`` prints for its name now."""
+    def table(match: re.Match) -> str:
+        if match["name"] not in TABLES:
+            raise SystemExit(f"error: no table {match['name']!r} in a <!-- tables.py --> marker: choose from {', '.join(TABLES)}")
+        return f"{match[1]}{render(match['name'])}\n{match[4]}"
+    return BLOCK.sub(table, text)
+
+
+def update(paths) -> None:
+    for path in map(Path, paths):
+        text = path.read_text()
+        filled = fill(text)
+        if filled != text:
+            scratch = path.with_name(f".{path.name}.tmp")
+            scratch.write_text(filled)
+            scratch.replace(path)
+            print(f"updated {path}")
+
+
 def main(argv=None) -> None:
-    which = (argv or sys.argv[1:]) or ["rq1", "voice", "voice-settings", "options", "rq2", "frequency", "corrupted", "aligned", "difficulty"]
-    if "rq1" in which:
-        print("\n".join(rq1_table()), end="\n\n")
-    if "voice" in which:
-        print("\n".join(voice_table()), end="\n\n")
-    if "voice-settings" in which:
-        print("\n".join(voice_settings_table()), end="\n\n")
-    if "options" in which:
-        print("\n".join(options_table()), end="\n\n")
-    if "rq2" in which:
-        print("\n".join(rq2_table()), end="\n\n")
-        print("\n".join(rq2_table("return")), end="\n\n")
-    if "frequency" in which:
-        print("\n".join(line_table("frequency", "p")), end="\n\n")
-    if "corrupted" in which:
-        print("\n".join(line_table("corrupted", "condition")), end="\n\n")
-    if "aligned" in which:
-        print("\n".join(aligned_table()), end="\n\n")
-    if "difficulty" in which:
-        print("\n".join(difficulty_table()), end="\n\n")
+    which = list(argv if argv is not None else sys.argv[1:]) or list(TABLES)
+    if which[0] == "--update":
+        return update(which[1:] or [d for d in DOCUMENTS if d.exists()])
+    unknown = [name for name in which if name not in TABLES]
+    if unknown:
+        raise SystemExit(f"error: no table {unknown[0]!r}: choose from {', '.join(TABLES)}")
+    for name in which:
+        print(render(name), end="\n\n")
 
 
 if __name__ == "__main__":

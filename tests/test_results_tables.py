@@ -1,16 +1,15 @@
-"""The README's result tables against the committed result folders: every row that
-``results/tables.py`` prints from ``results/*/results.json`` stands in the README as printed, so a
-number edited by hand or left stale after a rerun fails here."""
+"""The documents' result tables against the committed result folders, both ways: every table that
+``results/tables.py`` prints stands in README.md or results/README.md, and every table there is
+exactly what it prints now, so a number edited by hand or left stale after a rerun fails here."""
 from __future__ import annotations
 
-import contextlib
 import importlib.util
-import io
 import json
 import shutil
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
+DOCUMENTS = (ROOT / "README.md", ROOT / "results" / "README.md")
 
 
 def load_tables(results_dir: Path):
@@ -22,34 +21,46 @@ def load_tables(results_dir: Path):
     return module
 
 
-def printed_rows(module) -> list[str]:
-    out = io.StringIO()
-    with contextlib.redirect_stdout(out):
-        module.main(["rq1", "voice", "voice-settings", "options", "rq2", "frequency", "corrupted", "aligned", "difficulty"])
-    return [line for line in out.getvalue().splitlines() if line.startswith("| ") and not line.startswith("|---")]
+def blocks(module) -> list[tuple[Path, str, str]]:
+    """(document, table name, the table as it stands there) for every marked block."""
+    return [(path, match["name"], match["table"]) for path in DOCUMENTS
+            for match in module.BLOCK.finditer(path.read_text())]
 
 
-def test_every_row_the_result_folders_give_stands_in_the_readme():
-    rows = printed_rows(load_tables(ROOT / "results"))
-    assert len(rows) > 50  # every table printed something
-    readme = (ROOT / "README.md").read_text().splitlines()
-    missing = [row for row in rows if row not in readme]
-    assert not missing, ("README rows that differ from `python results/tables.py` (rerun it and paste "
-                         "its rows):\n" + "\n".join(missing))
+def test_every_table_stands_in_the_documents_exactly_once():
+    tables = load_tables(ROOT / "results")
+    names = [name for _, name, _ in blocks(tables)]
+    assert sorted(names) == sorted(tables.TABLES), "each table of results/tables.py is shown once"
+
+
+def test_every_table_in_the_documents_is_what_tables_py_prints():
+    tables = load_tables(ROOT / "results")
+    stale = [f"{path.relative_to(ROOT)}: {name}" for path, name, shown in blocks(tables)
+             if shown != tables.render(name) + "\n"]
+    assert not stale, "tables that differ from `python results/tables.py` (run `python results/tables.py --update`): " + ", ".join(stale)
+    assert sum(len(tables.render(name).splitlines()) for name in tables.TABLES) > 100  # they printed something
 
 
 def test_a_changed_result_is_caught(tmp_path):
-    """The check above can fail: one success rate changed in a copy of a result folder gives a row
-    the README does not have."""
+    """The check above can fail: one success rate changed in a copy of a result folder changes the
+    table, so the document's block no longer matches."""
     copy = tmp_path / "results"
-    shutil.copytree(ROOT / "results" / "rq1-messenger", copy / "rq1-messenger")
+    shutil.copytree(ROOT / "results", copy, ignore=shutil.ignore_patterns("benchmarks-*"))
     path = copy / "rq1-messenger" / "results.json"
     results = json.loads(path.read_text())
     results["rows"][0]["success_mean"] += 0.01
     path.write_text(json.dumps(results))
-    readme = (ROOT / "README.md").read_text().splitlines()
-    rows = printed_rows(load_tables(copy))
-    assert any(row.startswith("| messenger |") and row not in readme for row in rows)
+    tables = load_tables(copy)
+    shown = {name: table for _, name, table in blocks(tables)}
+    assert shown["rq1"] != tables.render("rq1") + "\n"
+
+
+def test_every_row_names_folders_that_exist():
+    tables = load_tables(ROOT / "results")
+    for name in ("rq1", "voice", "options", "rq2", "frequency", "corrupted", "aligned", "difficulty", "hindsight"):
+        folders = [cell.strip("`/ ") for line in tables.render(name).splitlines()[2:]
+                   for cell in line.split(" | ")[-1].rstrip(" |").split(", ") if cell.strip()]
+        assert folders and all((ROOT / "results" / folder / "results.json").is_file() for folder in folders), name
 
 
 def test_runs_below_the_paper_protocol_are_labelled_in_tables_without_that_column():
@@ -57,3 +68,11 @@ def test_runs_below_the_paper_protocol_are_labelled_in_tables_without_that_colum
     assert tables.env_label({"env": "alfworld", "seeds": [0, 1, 2, 3, 4], "eval_episodes": 100}) == "alfworld"
     assert tables.env_label({"env": "alfworld", "seeds": [0, 1, 2, 3, 4], "eval_episodes": 20}) == "alfworld (5 x 20)"
     assert tables.env_label({"env": "messenger", "seeds": [0, 1], "eval_episodes": 100}) == "messenger (2 x 100)"
+
+
+def test_claim_verdicts_follow_the_intervals():
+    tables = load_tables(ROOT / "results")
+    assert tables.versus((0.5, 0.1), (0.2, 0.1)) == "holds"
+    assert tables.versus((0.3, 0.1), (0.2, 0.1)) == "holds, CIs overlap"
+    assert tables.versus((0.2, 0.1), (0.3, 0.1)) == "fails, CIs overlap"
+    assert tables.versus((0.1, 0.05), (0.5, 0.1)) == "fails"
