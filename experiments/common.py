@@ -225,6 +225,13 @@ def add_teacher_args(p: argparse.ArgumentParser, default: str = "simulated-human
     p.add_argument("--llm-base-url", default="http://127.0.0.1:8000/v1", help="OpenAI-compatible API base URL (--teacher llm)")
     p.add_argument("--llm-model", default="gpt-4", help="chat model name (--teacher llm)")
     p.add_argument("--llm-api-key-env", default="OPENAI_API_KEY", help="environment variable holding the API key")
+    p.add_argument("--llm-request-deadline", type=float, default=60.0, metavar="SECONDS",
+                   help="seconds one request to the LLM may take in all: connecting, every read, retries "
+                        "(docs/llm-teacher.md)")
+    p.add_argument("--llm-eval-deadline", type=float, default=10_800.0, metavar="SECONDS",
+                   help="seconds one evaluation's LLM requests may take, from the first to the last")
+    p.add_argument("--llm-cache", type=Path, default=None, metavar="FILE",
+                   help="the LLM reply cache (default: $LTDT_CACHE_DIR/llm_replies.sqlite)")
 
 
 def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
@@ -364,33 +371,34 @@ def check_teacher(args) -> None:
 
 
 def check_llm_server(args) -> None:
-    """The LLM teacher's options, and that something listens at its URL (a closed port fails now,
-    not after training)."""
-    import socket
-    import urllib.parse
-
+    """The LLM teacher's options, its reply cache, and that its server answers a real chat
+    completion (a closed port, or one that never answers, fails now, not after training)."""
     from ltdt_jax.teachers import make_teacher
 
+    for flag in ("llm_request_deadline", "llm_eval_deadline"):
+        if not getattr(args, flag) > 0:
+            raise UsageError(f"--{flag.replace('_', '-')} must be a positive number of seconds, got {getattr(args, flag)}")
     try:
-        make_teacher("llm", get_spec(args.env), pool=args.pool or get_spec(args.env).pool_path,
-                     **resolve_teacher_options(args, "llm", None))
+        teacher = make_teacher("llm", get_spec(args.env), pool=args.pool or get_spec(args.env).pool_path,
+                               **resolve_teacher_options(args, "llm", None))
     except ValueError as err:
         raise UsageError(f"--teacher llm: {err}") from None
-    url = urllib.parse.urlparse(args.llm_base_url)
-    port = url.port or (443 if url.scheme == "https" else 80)
-    try:
-        socket.create_connection((url.hostname, port), timeout=5.0).close()
-    except OSError as err:
-        raise UsageError(f"nothing answers at {args.llm_base_url} ({type(err).__name__}: {err}) in --llm-base-url: "
-                         "start the server, or pass the URL of a running OpenAI-compatible API") from None
+    teacher.cache.check()
+    error = teacher.client.check()
+    if error:
+        raise UsageError(f"the LLM server does not answer a chat completion for model {args.llm_model!r} ({error}) "
+                         f"in --llm-base-url {args.llm_base_url}: start the server, or pass the URL of a running "
+                         "OpenAI-compatible API and a model it serves (--llm-model)") from None
 
 
 def resolve_teacher_options(args, name: str, options: Mapping | None) -> dict:
     """A teacher's options: the command's own (``options``), else those its flags give. Everything
-    here but the API key's variable changes what the teacher says, so it is in the cache key."""
+    here but ``NOT_SAID`` changes what the teacher says, so it is in the cache key."""
     flags = {}
     if name == "llm":
-        flags = dict(base_url=args.llm_base_url, model=args.llm_model, api_key_env=args.llm_api_key_env)
+        flags = dict(base_url=args.llm_base_url, model=args.llm_model, api_key_env=args.llm_api_key_env,
+                     request_deadline=args.llm_request_deadline, evaluation_deadline=args.llm_eval_deadline,
+                     **({"cache_path": args.llm_cache} if args.llm_cache is not None else {}))
     elif name == "aligned" and getattr(args, "teacher_setting", None) is not None:
         flags = {"setting": args.teacher_setting}
     elif name == "frequency" and getattr(args, "teacher_p", None) is not None:
@@ -451,9 +459,14 @@ def read_checked_json(path: Path, log: Callable[[str], None] | None = None) -> d
     return obj
 
 
+# Teacher options that do not change what it says: where the API key and the replies are kept, and
+# the deadlines (an evaluation that passed one failed, and failed evaluations are not kept).
+NOT_SAID = ("api_key_env", "cache_path", "request_deadline", "evaluation_deadline")
+
+
 def said_by(options: Mapping) -> dict:
-    """The options that change what a teacher says (the cache key's part): all but where the API key is."""
-    return {k: v for k, v in options.items() if k != "api_key_env"}
+    """The options that change what a teacher says (the cache key's part): all but ``NOT_SAID``."""
+    return {k: v for k, v in options.items() if k not in NOT_SAID}
 
 
 def check_teacher_failures(teacher) -> None:
@@ -812,8 +825,10 @@ class Context:
                       "teachers": TEACHERS_VERSION, **({"env": dict(env_overrides)} if env_overrides else {}), **fixed})
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
         cached = read_checked_json(out, self.log)
-        if cached is not None:
+        if cached is not None and not (cached.get("teacher_stats") or {}).get("failures"):
             return cached
+        if cached is not None:
+            self.log(f"{out} holds an evaluation with failed teacher requests; asking the teacher again")
         model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
         env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}),
                           **(env_overrides or {}))
@@ -832,7 +847,11 @@ class Context:
         result = {"agent": agent_dir.name, "teacher": teacher, "teacher_options": options, "task_set": task_set,
                   "eval_pool": str(eval_pool), "episodes": report.episodes, "per_agent": report.per_agent,
                   "overall": report.overall, "teacher_stats": report.teacher_stats}
-        write_checked_json(out, result)
+        if report.teacher_stats.get("failures"):  # tolerated in this run's results, but not kept: a rerun asks again
+            self.log(f"{report.teacher_stats['failures']} of {report.teacher_stats['calls']} teacher requests failed; "
+                     f"this evaluation is not kept as finished ({out.name})")
+        else:
+            write_checked_json(out, result)
         tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps, tblog.enabled(self.args))
         return result
 

@@ -26,24 +26,20 @@ from __future__ import annotations
 import concurrent.futures
 import dataclasses
 import hashlib
-import http.client
 import inspect
 import json
 import os
 import re
 import time
-import urllib.error
-import urllib.parse
-import urllib.request
-from pathlib import Path
 from typing import Any, Mapping, Protocol, Sequence
 
 import numpy as np
 
 from envs.base import EnvSpec, Feedback
 from envs.language import SETTINGS, Pool, load_pool, realise
-from ltdt_jax.embedding import default_cache_dir, open_sqlite
+from ltdt_jax.embedding import default_cache_dir
 from ltdt_jax.errors import TeacherError
+from ltdt_jax.llm import Answer, ChatClient, ReplyCache, ReplyRefused, SentenceRules, parse_reply
 
 TEACHERS = ("none", "aligned", "frequency", "simulated-human", "llm", "empty", "disturbed")
 SILENCE = ("", "")
@@ -348,7 +344,8 @@ class SimulatedHumanTeacher(_BatchTeacher):
 
 
 # --------------------------------------------------------------------------------------------
-# The LLM teacher: an OpenAI-compatible chat-completions client on the standard library.
+# The LLM teacher: prompts and the failure rules here; the HTTP client, the reply rules and the
+# reply cache in ltdt_jax/llm.py.
 
 _SYSTEM_PROMPT = (
     "You coach a learning agent while it acts, the way a patient human teacher would. You see "
@@ -369,39 +366,16 @@ hints, or use only one of them, in at most 25 words.
 Reply with JSON only: {{"speak": true or false, "sentence": "what you say, or an empty string"}}"""
 
 
-def _first_json_object(text: str, key: str) -> dict | None:
-    """The first ``{...}`` in a reply that parses as a JSON object holding ``key`` (models wrap
-    JSON in prose or code fences)."""
-    decoder = json.JSONDecoder()
-    for match in re.finditer(r"\{", text):
-        try:
-            value, _ = decoder.raw_decode(text, match.start())
-        except json.JSONDecodeError:
-            continue
-        if isinstance(value, dict) and key in value:
-            return value
-    return None
-
-
-def parse_reply(content: str) -> tuple[bool, str] | None:
-    """(speak, sentence) from a model's reply text; None if it is not the JSON we asked for."""
-    obj = _first_json_object(content, "speak")
-    if obj is None:
-        return None
-    speak, sentence = obj["speak"], obj.get("sentence", "")
-    if isinstance(speak, str) and speak.strip().lower() in ("true", "false"):
-        speak = speak.strip().lower() == "true"
-    if not isinstance(speak, bool) or not isinstance(sentence, str):
-        return None
-    sentence = " ".join(sentence.split())
-    return (speak and bool(sentence)), (sentence if speak else "")
-
-
 @dataclasses.dataclass
 class _Request:
     env: int
     key: str
     body: dict
+
+
+def pool_sentences(pool: Pool) -> list[str]:
+    """Every template and paraphrase of a pool (slots unfilled): what the reply rules measure."""
+    return [s for t in pool.templates.values() for s in (t.template, *t.paraphrases)]
 
 
 class LLMTeacher(_BatchTeacher):
@@ -410,22 +384,23 @@ class LLMTeacher(_BatchTeacher):
     to speak and what to say, as JSON ``{"speak": bool, "sentence": str}``.
 
     Works with any OpenAI-compatible ``/chat/completions`` endpoint (a hosted API or a local
-    server). Each distinct prompt goes to the server once: replies are cached on disk keyed by
-    (model, prompt, sampling settings). A failed request (after ``retries``), a timeout or an
-    unparsable reply counts as silence and is counted in ``stats``; but a teacher that fails
-    silently is no teacher, so a failure of the first request, or failures of more than
-    ``max_failure_rate`` of the requests, raise ``TeacherError`` naming the URL and the error.
+    server; ``ltdt_jax.llm.ChatClient``). Each distinct prompt goes to the server once: replies
+    are cached on disk keyed by (server, model, prompt, sampling settings). A failed request
+    (after ``retries``, or when its deadline passed), an unparsable reply and a reply that is not
+    a sentence for this environment (``ltdt_jax.llm.SentenceRules``, measured on ``pool``) count
+    as silence and are counted in ``stats``; but a teacher that fails silently is no teacher, so
+    a failure of the first request, failures of more than ``max_failure_rate`` of the requests,
+    or an evaluation that passes its deadline raise ``TeacherError`` naming the URL and the error.
 
     Deviation from the official code: the hints given to the model are the hand-written
     templates (the paper), not pool paraphrases (the official code).
 
     Args:
-      base_url: the API root, e.g. ``https://api.openai.com/v1`` or ``http://127.0.0.1:8000/v1``.
-      model: the model name sent to the server (the paper: GPT-4).
-      api_key_env: the environment variable holding the API key; unset means no
-        ``Authorization`` header (fine for local servers).
-      timeout: seconds allowed for each socket operation of one request.
-      retries: extra attempts after a timeout, a connection error, HTTP 429 or 5xx.
+      base_url, model, api_key_env, retries: the server (see ``ltdt_jax.llm.ChatClient``; the
+        paper's model: GPT-4).
+      request_deadline: seconds one request may take in all (connection, reads, retries).
+      evaluation_deadline: seconds from this teacher's first request to the last: one teacher
+        serves one evaluation.
       cache_path: the SQLite reply cache; default ``default_cache_dir() / "llm_replies.sqlite"``.
       temperature, max_tokens: sampling settings (the official code: 0.7, 100).
       history: how many earlier actions of the episode to list in the prompt.
@@ -442,7 +417,8 @@ class LLMTeacher(_BatchTeacher):
         base_url: str = "https://api.openai.com/v1",
         model: str = "gpt-4",
         api_key_env: str = "OPENAI_API_KEY",
-        timeout: float = 30.0,
+        request_deadline: float = 60.0,
+        evaluation_deadline: float = 10_800.0,
         retries: int = 2,
         cache_path: str | os.PathLike | None = None,
         temperature: float = 0.7,
@@ -453,27 +429,12 @@ class LLMTeacher(_BatchTeacher):
         min_requests: int = 20,
     ):
         super().__init__(spec, pool)
-        parsed = urllib.parse.urlparse(base_url)
-        if parsed.scheme not in ("http", "https") or not parsed.netloc:
-            raise ValueError(
-                f"llm teacher: base_url={base_url!r} must be an http(s) URL such as "
-                "http://127.0.0.1:8000/v1"
-            )
-        self.url = base_url.rstrip("/") + "/chat/completions"
-        self.model = model
-        self.api_key_env = api_key_env
-        self.api_key = os.environ.get(api_key_env, "") if api_key_env else ""
-        if not self.api_key and parsed.netloc.endswith("openai.com"):
-            raise ValueError(
-                f"llm teacher: {base_url} needs an API key; put it in the environment variable "
-                f"{api_key_env} (or choose another with api_key_env=)"
-            )
-        if float(timeout) <= 0 or int(retries) < 0 or int(max_workers) < 1 or int(history) < 0:
-            raise ValueError(
-                "llm teacher: timeout must be > 0, retries >= 0, history >= 0, max_workers >= 1"
-            )
-        self.timeout = float(timeout)
-        self.retries = int(retries)
+        self.client = ChatClient(base_url, model, api_key_env, request_deadline, retries)
+        self.url, self.model = self.client.url, model
+        if not float(evaluation_deadline) > 0 or int(max_workers) < 1 or int(history) < 0:
+            raise ValueError("llm teacher: evaluation_deadline must be > 0 seconds, history >= 0, max_workers >= 1")
+        self.evaluation_deadline = float(evaluation_deadline)
+        self.evaluation_end: float | None = None  # time.monotonic() at the deadline, from the first request
         self.temperature = float(temperature)
         self.max_tokens = int(max_tokens)
         self.history = int(history)
@@ -482,38 +443,12 @@ class LLMTeacher(_BatchTeacher):
             raise ValueError("llm teacher: max_failure_rate must lie in [0, 1] and min_requests be >= 1")
         self.max_failure_rate = float(max_failure_rate)
         self.min_requests = int(min_requests)
-        if cache_path is None:
-            cache_path = default_cache_dir() / "llm_replies.sqlite"
-        self.cache_path = Path(cache_path)
-        self._conn = None
-        self._conn_pid = -1
+        self.rules = SentenceRules.from_sentences(pool_sentences(pool))
+        self.cache = ReplyCache(default_cache_dir() / "llm_replies.sqlite" if cache_path is None else cache_path)
         self.previous_expert: list[Any] = []
         self.past_actions: list[list[str]] = []
         self.stats.update(calls=0, failures=0, cache_hits=0, silences=0, retries=0)
         self.errors: list[str] = []  # the last few failure messages, for the evaluation report
-
-    # -- the disk cache -----------------------------------------------------------------------
-
-    @property
-    def conn(self):
-        if self._conn is None or self._conn_pid != os.getpid():
-            self._conn = open_sqlite(self.cache_path)
-            self._conn.execute(
-                "CREATE TABLE IF NOT EXISTS replies (key TEXT PRIMARY KEY, reply TEXT NOT NULL)"
-            )
-            self._conn_pid = os.getpid()
-        return self._conn
-
-    def _cached(self, key: str) -> tuple[bool, str] | None:
-        row = self.conn.execute("SELECT reply FROM replies WHERE key = ?", (key,)).fetchone()
-        if row is None:
-            return None
-        speak, sentence = json.loads(row[0])
-        return bool(speak), str(sentence)
-
-    def _store(self, key: str, reply: tuple[bool, str]) -> None:
-        row = (key, json.dumps(list(reply)))
-        self.conn.execute("INSERT OR IGNORE INTO replies VALUES (?, ?)", row)
 
     # -- prompts and requests -----------------------------------------------------------------
 
@@ -549,39 +484,19 @@ class LLMTeacher(_BatchTeacher):
             foresight=hint(info.get("foresight")),
         )
 
-    def _post(self, body: dict) -> tuple[bool, str] | str:
-        """One request with retries: the parsed reply, or an error message."""
-        data = json.dumps(body).encode("utf-8")
-        headers = {"Content-Type": "application/json", "Accept": "application/json"}
-        if self.api_key:
-            headers["Authorization"] = f"Bearer {self.api_key}"
-        error = ""
-        for attempt in range(self.retries + 1):
-            if attempt:
-                self.stats["retries"] += 1
-                time.sleep(min(0.25 * 2 ** (attempt - 1), 4.0))
-            request = urllib.request.Request(self.url, data=data, headers=headers, method="POST")
-            try:
-                with urllib.request.urlopen(request, timeout=self.timeout) as response:
-                    payload = response.read().decode("utf-8", errors="replace")
-            except urllib.error.HTTPError as err:
-                error = f"HTTP {err.code} from {self.url}"
-                if err.code == 429 or err.code >= 500:
-                    continue
-                return error  # 4xx: the request itself is wrong; retrying will not help
-            except (OSError, http.client.HTTPException) as err:  # URLError, timeouts, resets
-                reason = getattr(err, "reason", err)
-                error = f"no reply from {self.url} ({type(reason).__name__}: {reason})"
-                continue
-            try:
-                content = json.loads(payload)["choices"][0]["message"]["content"]
-            except (json.JSONDecodeError, KeyError, IndexError, TypeError):
-                return f"the server's answer is not a chat completion: {payload[:200]!r}"
-            reply = parse_reply(content if isinstance(content, str) else "")
-            if reply is None:
-                return f"the model's reply is not the JSON asked for: {str(content)[:200]!r}"
-            return reply
-        return error
+    def reply(self, answer: Answer) -> tuple[bool, str] | str:
+        """(speak, sentence) from one request's answer, or why it failed: the server's error, a
+        reply that is not the JSON asked for, or a sentence the rules refuse."""
+        if answer.content is None:
+            return answer.error
+        try:
+            reply = parse_reply(answer.content)
+        except ReplyRefused as err:
+            return str(err)
+        refusal = self.rules.refusal(reply[1]) if reply[0] else None
+        if refusal:
+            return f"the model's sentence is refused: {refusal}: {reply[1][:200]!r}"
+        return reply
 
     def __call__(self, infos, last_actions, active) -> list[tuple[str, str]]:
         active = _check_batch(infos, last_actions, active, self.num_envs)
@@ -604,26 +519,37 @@ class LLMTeacher(_BatchTeacher):
             self.previous_expert[i] = infos[i].get("expert_action")
             if last is not None:
                 self.past_actions[i].append(str(infos[i].get("last_action_text", last)))
-            cached = self._cached(key)
-            if cached is not None:
+            cached = self.cache.get(key)
+            # A cached sentence the rules refuse (stored before they held) is asked for again.
+            if cached is not None and not (cached[0] and self.rules.refusal(cached[1])):
                 self.stats["cache_hits"] += 1
                 out[i] = self._texts(cached)
             else:
                 pending.append(_Request(int(i), key, body))
         if pending:
+            if self.evaluation_end is None:
+                self.evaluation_end = time.monotonic() + self.evaluation_deadline
             workers = min(self.max_workers, len(pending))
             with concurrent.futures.ThreadPoolExecutor(max_workers=workers) as executor:
-                replies = list(executor.map(lambda req: self._post(req.body), pending))
+                answers = list(executor.map(lambda req: self.client.complete(req.body, self.evaluation_end), pending))
+            replies = [self.reply(answer) for answer in answers]
             first = self.stats["calls"] == 0
-            for req, reply in zip(pending, replies):
+            for req, answer, reply in zip(pending, answers, replies):
                 self.stats["calls"] += 1
+                self.stats["retries"] += answer.retries
                 if isinstance(reply, str):
                     self.stats["failures"] += 1
                     self.errors = (self.errors + [reply])[-20:]
                     out[req.env] = SILENCE
                 else:
-                    self._store(req.key, reply)
+                    self.cache.put(req.key, reply)
                     out[req.env] = self._texts(reply)
+            if time.monotonic() >= self.evaluation_end:
+                raise TeacherError(
+                    f"the llm teacher's evaluation passed its deadline of {self.evaluation_deadline:g} s after "
+                    f"{self.stats['calls']} requests to {self.url}: raise --llm-eval-deadline, or use a faster "
+                    "server (replies received so far are cached)"
+                )
             if first and isinstance(replies[0], str) and self.max_failure_rate < 1.0:
                 raise TeacherError(
                     f"the first request of the llm teacher failed ({replies[0]}) in {self.url}: start the "

@@ -294,9 +294,9 @@ def test_llm_url_and_model_key_the_evaluation_and_failures_stop_the_run(finished
     rq1.run([*argv, "--llm-base-url", f"{chat_server}/quiet/v1", "--llm-model", "a"])
     assert len(set((moved / "eval").glob("*--llm-*.json"))) == 3  # neither answer is reused for another
     capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_info:  # the port answers, but every request fails
+    with pytest.raises(SystemExit) as exit_info:  # the port answers, but the start-up request fails
         rq1.main([*argv, "--llm-base-url", f"{chat_server}/error/v1", "--llm-model", "a"])
-    assert exit_info.value.code == 1
+    assert exit_info.value.code == 2
     last = capsys.readouterr().err.strip().splitlines()[-1]
     assert last.startswith("error: ") and f"{chat_server}/error/v1/chat/completions" in last and "HTTP 500" in last
     assert len(set((moved / "eval").glob("*--llm-*.json"))) == 3  # the failed evaluation is not kept

@@ -14,7 +14,8 @@ from envs.base import EnvSpec, Feedback
 from envs.language import SETTINGS, load_pool, realise
 from envs.registry import get_spec
 from ltdt_jax.errors import TeacherError
-from ltdt_jax.teachers import TEACHERS, make_teacher, merge, parse_reply, shorten
+from ltdt_jax.llm import ReplyRefused, parse_reply
+from ltdt_jax.teachers import TEACHERS, make_teacher, merge, shorten
 
 DIRECTIONS = ("up", "down", "left", "right")
 
@@ -363,7 +364,7 @@ def server():
 
 def llm(spec, server, mode, tmp_path, **options):
     url = f"http://127.0.0.1:{server.server_address[1]}/{mode}/v1"
-    options = {"timeout": 10.0, "retries": 1, "cache_path": tmp_path / "replies.sqlite", **options}
+    options = {"request_deadline": 10.0, "retries": 1, "cache_path": tmp_path / "replies.sqlite", **options}
     return make_teacher("llm", spec, base_url=url, model="test-model", **options)
 
 
@@ -436,13 +437,12 @@ def test_llm_bad_replies_count_as_silence(spec, server, tmp_path, mode, attempts
     assert teacher.stats["calls"] == 4
 
 
-def test_llm_timeout_and_retry(spec, server, tmp_path):
-    slow = llm(spec, server, "slow", tmp_path, timeout=0.2, retries=0, max_failure_rate=1.0)
+def test_llm_deadline_and_retry(spec, server, tmp_path):
+    slow = llm(spec, server, "slow", tmp_path, request_deadline=0.2, retries=0, max_failure_rate=1.0)
     slow.reset(1, 0)
-    start = time.monotonic()
-    assert slow(Rollout(1).reset(), None, np.ones(1, bool)) == [("", "")]
-    assert time.monotonic() - start < 2.5 and slow.stats["failures"] == 1  # gave up, did not wait 3 s
-    assert "timed out" in slow.errors[-1].lower() or "timeout" in slow.errors[-1].lower()
+    assert slow(Rollout(1).reset(), None, np.ones(1, bool)) == [("", "")]  # gave up: the reply comes after 3 s
+    assert slow.stats["failures"] == 1
+    assert "within the request deadline of 0.2 s" in slow.errors[-1] and "--llm-request-deadline" in slow.errors[-1]
     flaky = llm(spec, server, "flaky", tmp_path, retries=2)
     flaky.reset(1, 0)
     assert flaky(Rollout(1).reset(), None, np.ones(1, bool)) == [("Second try worked.", "")]
@@ -533,9 +533,9 @@ def test_parse_reply():
     assert parse_reply('noise {"a": 1} then {"speak": true, "sentence": "x"}') == (True, "x")
     assert parse_reply('{"speak": false, "sentence": "ignored"}') == (False, "")
     assert parse_reply('{"speak": true, "sentence": ""}') == (False, "")
-    assert parse_reply('{"speak": "maybe", "sentence": "x"}') is None
-    assert parse_reply('{"speak": true, "sentence": 3}') is None
-    assert parse_reply("no json at all") is None
+    for bad in ('{"speak": "maybe", "sentence": "x"}', '{"speak": true, "sentence": 3}', "no json at all"):
+        with pytest.raises(ReplyRefused, match="not the JSON asked for"):
+            parse_reply(bad)
 
 
 def test_simulated_human_keeps_quiet_on_track_with_single_head_action_rows():
