@@ -59,6 +59,8 @@ class HostileHandler(http.server.BaseHTTPRequestHandler):
             return
         if mode == "deep":  # the answer itself nests 50,000 levels
             payload = b'{"choices": ' + b"[" * 50_000 + b"]" * 50_000 + b"}"
+        elif mode == "huge":  # 2 MiB of answer
+            payload = completion(" " * (2 << 20) + GOOD)
         else:
             payload = completion(CONTENT.get(mode, GOOD))
         head = (f"HTTP/1.1 200 OK\r\nContent-Type: application/json\r\nContent-Length: {len(payload)}\r\n\r\n"
@@ -143,7 +145,7 @@ def test_an_evaluation_past_its_deadline_stops_naming_the_flag(spec, hostile, tm
 @pytest.mark.parametrize("mode, reason", [
     ("long", "characters long, more than 4,000"), ("wordy", "more than a sentence here"), ("chinese", "letters are ASCII"),
     ("nested", "brackets"), ("deep", "nests deeper"), ("escape", "control or format characters"),
-    ("digits", "no letters"), ("notext", "not text"),
+    ("digits", "no letters"), ("notext", "not text"), ("huge", "longer than 1048576 bytes"),
 ])
 def test_replies_that_are_not_a_sentence_count_as_failed_requests(spec, hostile, tmp_path, mode, reason):
     teacher = teacher_for(spec, hostile, mode, tmp_path, max_failure_rate=1.0)
