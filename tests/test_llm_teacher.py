@@ -50,12 +50,13 @@ class HostileHandler(http.server.BaseHTTPRequestHandler):
         server = self.server
         with server.lock:
             server.counts[mode] = count = server.counts.get(mode, 0) + 1
-            prompt = server.prompts.setdefault(body, len(server.prompts) + 1)
+            seen = server.prompts.setdefault(mode, {})  # this mode's distinct requests, numbered from 1
+            prompt = seen.setdefault(body, len(seen) + 1)
         if mode == "silent" or (mode == "stops" and count > server.stop_after):
             server.release.wait(10.0)  # accepts, reads, never answers
             return
         if mode == "flaky" and server.fail_every and prompt % server.fail_every == 0:
-            self.send_error(500, "boom")  # every retry of this prompt too
+            self.send_error(500, "boom")  # every retry of this request too; never the start-up check (1)
             return
         if mode == "deep":  # the answer itself nests 50,000 levels
             payload = b'{"choices": ' + b"[" * 50_000 + b"]" * 50_000 + b"}"
@@ -272,7 +273,7 @@ def test_an_evaluation_with_failed_requests_is_not_kept_and_a_rerun_asks_again(f
 
     run_dir = copy_run(finished_run, tmp_path)
     argv = run_args(run_dir, url_of(hostile, "flaky"), "--llm-cache", str(tmp_path / "replies.sqlite"))
-    hostile.fail_every = 30  # every 30th prompt fails: about 3%, below the 5% that stops a run
+    hostile.fail_every = 30  # every 30th distinct request fails (of 49): about 3%, below the 5% that stops a run
     rq1.run(argv)
     failed = json.loads((run_dir / "results.json").read_text())["rows"][0]["teacher_failed_requests"]
     assert 0 < failed <= 0.05
