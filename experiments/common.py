@@ -375,9 +375,10 @@ def check_llm_server(args) -> None:
     completion (a closed port, or one that never answers, fails now, not after training)."""
     from ltdt_jax.teachers import make_teacher
 
-    for flag in ("llm_request_deadline", "llm_eval_deadline"):
-        if not getattr(args, flag) > 0:
-            raise UsageError(f"--{flag.replace('_', '-')} must be a positive number of seconds, got {getattr(args, flag)}")
+    for flag, seconds in (("--llm-request-deadline", args.llm_request_deadline),
+                          ("--llm-eval-deadline", args.llm_eval_deadline)):
+        if not (seconds > 0 and np.isfinite(seconds)):
+            raise UsageError(f"{flag} must be a positive, finite number of seconds, got {seconds}")
     try:
         teacher = make_teacher("llm", get_spec(args.env), pool=args.pool or get_spec(args.env).pool_path,
                                **resolve_teacher_options(args, "llm", None))

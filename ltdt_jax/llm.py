@@ -1,4 +1,4 @@
-"""The LLM teacher's HTTP client, its reply rules and its reply cache (standard library, no JAX).
+"""The LLM teacher's HTTP client, its reply rules and its reply cache (no JAX; HTTP on http.client).
 
     client = ChatClient("http://127.0.0.1:8000/v1", "my-model", request_deadline=60.0)
     client.check()                         # None, or why the server cannot be used (a real request)
@@ -100,8 +100,8 @@ class ChatClient:
                 f"llm teacher: {base_url} needs an API key; put it in the environment variable "
                 f"{api_key_env} (or choose another with api_key_env=)"
             )
-        if not float(request_deadline) > 0 or int(retries) < 0:
-            raise ValueError("llm teacher: request_deadline must be > 0 seconds and retries >= 0")
+        if not 0 < float(request_deadline) < float("inf") or int(retries) < 0:
+            raise ValueError("llm teacher: request_deadline must be a finite number of seconds > 0, retries >= 0")
         self.url = base_url.rstrip("/") + "/chat/completions"
         self.model = model
         self.request_deadline = float(request_deadline)
@@ -125,8 +125,7 @@ class ChatClient:
         """POST ``body``, retrying a connection error, HTTP 429 or 5xx after a short pause, all
         within the request deadline (and before ``not_after``, a ``time.monotonic()`` value, when
         given: the evaluation's own deadline)."""
-        start = time.monotonic()
-        end = start + self.request_deadline
+        end = time.monotonic() + self.request_deadline
         cut_short = not_after is not None and not_after < end
         if cut_short:
             end = not_after

@@ -431,8 +431,9 @@ class LLMTeacher(_BatchTeacher):
         super().__init__(spec, pool)
         self.client = ChatClient(base_url, model, api_key_env, request_deadline, retries)
         self.url, self.model = self.client.url, model
-        if not float(evaluation_deadline) > 0 or int(max_workers) < 1 or int(history) < 0:
-            raise ValueError("llm teacher: evaluation_deadline must be > 0 seconds, history >= 0, max_workers >= 1")
+        if not 0 < float(evaluation_deadline) < float("inf") or int(max_workers) < 1 or int(history) < 0:
+            raise ValueError("llm teacher: evaluation_deadline must be a finite number of seconds > 0, history >= 0, "
+                             "max_workers >= 1")
         self.evaluation_deadline = float(evaluation_deadline)
         self.evaluation_end: float | None = None  # time.monotonic() at the deadline, from the first request
         self.temperature = float(temperature)

@@ -15,7 +15,7 @@ import pytest
 
 from envs.registry import get_spec
 from ltdt_jax.errors import TeacherError
-from ltdt_jax.llm import ReplyCache, SentenceRules, nesting_depth, parse_reply, ReplyRefused
+from ltdt_jax.llm import ReplyCache, ReplyRefused, SentenceRules, nesting_depth, parse_reply
 from ltdt_jax.teachers import make_teacher, pool_sentences
 from test_reliability import FAST, copy_run, finished_run  # noqa: F401  (a fixture)
 from test_teachers import Rollout, pool, spec, varied_infos  # noqa: F401  (fixtures)
@@ -144,7 +144,8 @@ def test_an_evaluation_past_its_deadline_stops_naming_the_flag(spec, hostile, tm
 
 
 @pytest.mark.parametrize("mode, reason", [
-    ("long", "characters long, more than 4,000"), ("wordy", "more than a sentence here"), ("chinese", "letters are ASCII"),
+    ("long", "characters long, more than 4,000"), ("wordy", "more than a sentence here"),
+    ("chinese", "letters are ASCII"),
     ("nested", "brackets"), ("deep", "nests deeper"), ("escape", "control or format characters"),
     ("digits", "no letters"), ("notext", "not text"), ("huge", "longer than 1048576 bytes"),
 ])
@@ -256,12 +257,14 @@ def test_a_damaged_reply_cache_is_refused_before_any_work(hostile, tmp_path, cap
     assert not run_dir.exists()
 
 
-def test_deadline_flags_must_be_positive(hostile, tmp_path, capsys):
+@pytest.mark.parametrize("flag, value", [("--llm-eval-deadline", "0"), ("--llm-request-deadline", "inf"),
+                                         ("--llm-request-deadline", "nan")])
+def test_deadline_flags_must_be_positive_and_finite(hostile, tmp_path, capsys, flag, value):
     from experiments import rq1
 
     with pytest.raises(SystemExit) as exit_info:
-        rq1.main(run_args(tmp_path / "never", url_of(hostile, "good"), "--llm-eval-deadline", "0"))
-    assert exit_info.value.code == 2 and "--llm-eval-deadline" in last_error(capsys)
+        rq1.main(run_args(tmp_path / "never", url_of(hostile, "good"), flag, value))
+    assert exit_info.value.code == 2 and flag in last_error(capsys)
 
 
 def evaluations(run_dir):
