@@ -1,4 +1,5 @@
-"""Evaluation pools in a different voice: the independence checker, and every shipped pool_eval_voice.json."""
+"""Evaluation pools in a different voice: the independence checker, every shipped pool_eval_voice.json,
+and the second voice pool_eval_stranger.json with the properties envs/voices.md claims for it."""
 from __future__ import annotations
 
 import json
@@ -6,10 +7,12 @@ from pathlib import Path
 
 import pytest
 
-from envs.voice import check_eval_pool, normalise, overlaps
+from envs.language import load_pool
+from envs.voice import SLOT_TOKEN, check_eval_pool, normalise, overlaps, pool_sentences
 
 ENVS_DIR = Path(__file__).resolve().parents[1] / "envs"
 EVAL_POOLS = sorted(ENVS_DIR.glob("*/pool_eval_voice.json"))
+STRANGER_POOLS = sorted(ENVS_DIR.glob("*/pool_eval_stranger.json"))
 
 TRAIN = ["Move {direction} toward the {target} now.", "You are on the right track."]
 
@@ -89,3 +92,70 @@ def test_check_eval_pool_reports_problems(tmp_path):
 @pytest.mark.parametrize("path", EVAL_POOLS, ids=[p.parent.name for p in EVAL_POOLS])
 def test_shipped_eval_pool_is_independent(path):
     assert check_eval_pool(path, path.parent / "pool.json") == []
+
+
+# --- the second voice ("stranger") -----------------------------------------------------------------
+# Where the overlap rule leaves room for a sentence shorter than every training sentence: elsewhere
+# each shorter one is one word edit from a training or first-voice sentence (alfworld's "{action}?
+# Don't.", homegrid's one-word "good.", toy's "Move {direction}." and "{direction}, please.").
+SHORTER_THAN_TRAINING = {"messenger", "metaworld"}
+
+
+def test_every_environment_has_a_stranger_voice():
+    assert {p.parent.name for p in STRANGER_POOLS} >= {"toy", "messenger", "homegrid", "metaworld", "alfworld"}
+
+
+def _stranger(path):
+    return pool_sentences(load_pool(path)), pool_sentences(load_pool(path.parent / "pool.json"))
+
+
+@pytest.mark.parametrize("path", STRANGER_POOLS, ids=[p.parent.name for p in STRANGER_POOLS])
+def test_stranger_voice_owes_nothing_to_training_or_the_first_voice(path):
+    assert check_eval_pool(path, path.parent / "pool.json") == []
+    first_voice = pool_sentences(load_pool(path.parent / "pool_eval_voice.json"))
+    assert overlaps(pool_sentences(load_pool(path)), first_voice) == []
+
+
+@pytest.mark.parametrize("path", STRANGER_POOLS, ids=[p.parent.name for p in STRANGER_POOLS])
+def test_stranger_voice_lengths_and_questions_leave_the_training_pools_range(path):
+    stranger, train = _stranger(path)
+    words, train_words = [len(normalise(s)) for s in stranger], [len(normalise(s)) for s in train]
+    assert max(words) > max(train_words) + 15  # a rambling speaker
+    assert sum(w > max(train_words) for w in words) >= 4
+    if path.parent.name in SHORTER_THAN_TRAINING:
+        assert min(words) < min(train_words)
+    else:
+        assert min(words) <= min(train_words) + 1
+    questions = sum("?" in s for s in stranger) / len(stranger)
+    assert questions >= 0.09 and questions > 3 * sum("?" in s for s in train) / len(train)
+
+
+def _is_typo_of(typo: str, word: str) -> bool:
+    """A dropped or doubled letter, or two neighbours swapped (the typos the pool claims)."""
+    if len(typo) == len(word) - 1:
+        return any(word[:i] + word[i + 1:] == typo for i in range(len(word)))
+    if len(typo) == len(word) + 1:
+        return any(typo[:i] + typo[i + 1:] == word and typo[i] in (typo[i - 1:i] + typo[i + 1:i + 2])
+                   for i in range(len(typo)))
+    return len(typo) == len(word) and typo != word and any(
+        word[:i] + word[i + 1] + word[i] + word[i + 2:] == typo for i in range(len(word) - 1))
+
+
+def test_is_typo_of():
+    assert _is_typo_of("gonig", "going") and _is_typo_of("lenght", "length")  # swapped neighbours
+    assert _is_typo_of("opeen", "open") and _is_typo_of("dont", "don't") and _is_typo_of("bck", "back")
+    assert not _is_typo_of("opxn", "open") and not _is_typo_of("opena", "open") and not _is_typo_of("open", "open")
+    assert not _is_typo_of("oepnn", "open")
+
+
+@pytest.mark.parametrize("path", STRANGER_POOLS, ids=[p.parent.name for p in STRANGER_POOLS])
+def test_stranger_voice_has_typos_at_a_realistic_rate(path):
+    stranger, train = _stranger(path)
+    typos = json.loads(path.read_text(encoding="utf-8"))["typos"]
+    train_vocabulary = {w for s in train for w in normalise(s)}
+    for typo, word in typos.items():
+        assert _is_typo_of(typo, word), (typo, word)
+        assert typo not in train_vocabulary, typo
+    words = [w for s in stranger for w in normalise(s) if w != SLOT_TOKEN]
+    assert set(typos) <= set(words)  # every listed typo is in the pool ...
+    assert 1 / 40 <= sum(w in typos for w in words) / len(words) <= 1 / 22  # ... at about 1 word in 30
