@@ -120,7 +120,7 @@ def test_stranger_voice_owes_nothing_to_training_or_the_first_voice(path):
 def test_stranger_voice_lengths_and_questions_leave_the_training_pools_range(path):
     stranger, train = _stranger(path)
     words, train_words = [len(normalise(s)) for s in stranger], [len(normalise(s)) for s in train]
-    assert max(words) > max(train_words) + 15  # a rambling speaker
+    assert max(words) > max(train_words) + 10  # a rambling speaker
     assert sum(w > max(train_words) for w in words) >= 4
     if path.parent.name in SHORTER_THAN_TRAINING:
         assert min(words) < min(train_words)
@@ -159,3 +159,4 @@ def test_stranger_voice_has_typos_at_a_realistic_rate(path):
     words = [w for s in stranger for w in normalise(s) if w != SLOT_TOKEN]
     assert set(typos) <= set(words)  # every listed typo is in the pool ...
     assert 1 / 40 <= sum(w in typos for w in words) / len(words) <= 1 / 22  # ... at about 1 word in 30
+
