@@ -7,8 +7,10 @@ from pathlib import Path
 
 import pytest
 
+from benchmarks.voice_distance import ENVS, SLOT_VALUES, fill
 from envs.language import load_pool
 from envs.voice import SLOT_TOKEN, check_eval_pool, normalise, overlaps, pool_sentences
+from experiments.common import UsageError
 
 ENVS_DIR = Path(__file__).resolve().parents[1] / "envs"
 EVAL_POOLS = sorted(ENVS_DIR.glob("*/pool_eval_voice.json"))
@@ -160,3 +162,12 @@ def test_stranger_voice_has_typos_at_a_realistic_rate(path):
     assert set(typos) <= set(words)  # every listed typo is in the pool ...
     assert 1 / 40 <= sum(w in typos for w in words) / len(words) <= 1 / 22  # ... at about 1 word in 30
 
+
+def test_voice_distance_fills_every_slot_of_every_pool():
+    """benchmarks/voice_distance.py embeds sentences with their slots filled: it has a value for each."""
+    assert set(SLOT_VALUES) == set(ENVS)
+    for env in ENVS:
+        for key, template in load_pool(ENVS_DIR / env / "pool.json").templates.items():
+            assert "{" not in fill(env, key, template.template, template.slots)
+    with pytest.raises(UsageError, match="no value for slot"):
+        fill("toy", "move", "Go {somewhere}.", frozenset({"somewhere"}))
