@@ -17,6 +17,7 @@ metaworld's own ``seed=`` constructor or the official v2 code give for the same 
 """
 from __future__ import annotations
 
+import os
 import pickle
 from typing import Any
 
@@ -35,8 +36,9 @@ REWARDS = ("sparse", "shaped")
 SUCCESS_BONUS_SHAPED = 20.0  # official code: +20 on success, +-0.5 per step for (not) matching
 
 
-def _make_simulator(task: T.TaskConfig):
-    """A goal-observable metaworld v3 environment for ``task`` (scene set at each reset)."""
+def _make_simulator(task: T.TaskConfig, render_mode: str | None = None):
+    """A goal-observable metaworld v3 environment for ``task`` (scene set at each reset); with
+    ``render_mode="rgb_array"`` it draws through MuJoCo's offscreen renderer."""
     try:
         from metaworld.env_dict import ALL_V3_ENVIRONMENTS
     except ImportError as err:  # pragma: no cover - depends on the installation
@@ -44,7 +46,14 @@ def _make_simulator(task: T.TaskConfig):
             "the MetaWorld environment needs metaworld and MuJoCo: pip install metaworld==3.1.1 "
             f"(it brings mujoco==3.3.0); import failed with: {err}"
         ) from None
-    return ALL_V3_ENVIRONMENTS[task.env_name]()
+    return ALL_V3_ENVIRONMENTS[task.env_name](render_mode=render_mode)
+
+
+def _choose_offscreen_gl() -> None:
+    """EGL for MuJoCo's offscreen renderer where there is no display and ``MUJOCO_GL`` does not
+    choose: gymnasium's renderer would try GLFW first, which aborts the process without a display."""
+    if "MUJOCO_GL" not in os.environ and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        os.environ["MUJOCO_GL"] = "egl"
 
 
 class MetaWorldMacroEnv(gymnasium.Env):
@@ -66,12 +75,15 @@ class MetaWorldMacroEnv(gymnasium.Env):
       max_macro_steps: the episode cap.
       substeps: simulator steps per macro step at most (default: the task's, 7 or 4).
       gain: the proportional controller's gain.
+      render_mode: ``"ansi"`` (the state in words) or ``"rgb_array"`` (metaworld's camera picture,
+        [480, 480, 3] uint8, through MuJoCo's offscreen renderer; with no display and no
+        ``MUJOCO_GL``, it sets ``MUJOCO_GL=egl``).
 
     Observation: float32 [10] = hand xyz, gripper opening, tool xyz, goal xyz (or [39]).
     Action: int [2] = (position id 0..6, gripper level 0..2: open, relax, close).
     """
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["ansi", "rgb_array"], "render_fps": 10}
 
     def __init__(
         self,
@@ -84,7 +96,13 @@ class MetaWorldMacroEnv(gymnasium.Env):
         max_macro_steps: int = 30,
         substeps: int | None = None,
         gain: float = 10.0,
+        render_mode: str | None = None,
     ):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode={render_mode!r}: use None, 'ansi' (text) or 'rgb_array' (a picture)")
+        self.render_mode = render_mode
+        if render_mode == "rgb_array":
+            _choose_offscreen_gl()
         self.task = T.get_task(task)
         if reward not in REWARDS:
             raise ValueError(f"unknown reward {reward!r}; choose one of {REWARDS}")
@@ -106,7 +124,7 @@ class MetaWorldMacroEnv(gymnasium.Env):
         dim = FULL_OBS_DIM if full_obs else STATE_DIM
         self.observation_space = gymnasium.spaces.Box(-np.inf, np.inf, (dim,), np.float32)
         self.action_space = gymnasium.spaces.MultiDiscrete([T.N_POSITION_IDS, T.N_GRIPPER_LEVELS])
-        self._sim = _make_simulator(self.task)
+        self._sim = _make_simulator(self.task, "rgb_array" if render_mode == "rgb_array" else None)
         self._expert_lengths: dict[int, int | None] = {}
         self._obs: np.ndarray | None = None  # the 39-d observation, float64
         self._expert: np.ndarray | None = None
@@ -263,6 +281,14 @@ class MetaWorldMacroEnv(gymnasium.Env):
 
     def render_text(self) -> str:
         return self.summary()
+
+    def render(self):
+        if self.render_mode == "rgb_array":
+            return self._sim.render()
+        return self.render_text() if self.render_mode == "ansi" else None
+
+    def close(self):
+        self._sim.close()  # frees the offscreen renderer's GL context, if one was made
 
     def action_text(self, action) -> str:
         """A macro-action in words, e.g. 'lift the wrench (gripper: close)'."""

@@ -30,10 +30,12 @@ def expert_action(agent: np.ndarray, goal: np.ndarray) -> int:
 class ToyEnv(gym.Env):
     """Observation: the agent's (row, col) as float32. Actions: 0 up, 1 down, 2 left, 3 right."""
 
-    metadata = {"render_modes": []}
+    metadata = {"render_modes": ["ansi"], "render_fps": 4}
 
-    def __init__(self, size: int = SIZE, max_steps: int = MAX_STEPS):
-        self.size, self.max_steps = size, max_steps
+    def __init__(self, size: int = SIZE, max_steps: int = MAX_STEPS, render_mode: str | None = None):
+        if render_mode not in (None, *self.metadata["render_modes"]):
+            raise ValueError(f"render_mode={render_mode!r}: use None or 'ansi' (the grid as text)")
+        self.size, self.max_steps, self.render_mode = size, max_steps, render_mode
         self.observation_space = gym.spaces.Box(0, size - 1, (2,), np.float32)
         self.action_space = gym.spaces.Discrete(len(ACTIONS))
 
@@ -74,6 +76,9 @@ class ToyEnv(gym.Env):
         info = self._info(hindsight)
         reward = 1.0 if info["success"] else 0.0
         return self.agent.astype(np.float32), reward, info["success"], self.t >= self.max_steps, info
+
+    def render(self):
+        return self.render_text() if self.render_mode == "ansi" else None
 
     def render_text(self) -> str:
         rows = []
