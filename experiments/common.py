@@ -130,7 +130,8 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                    "(smoke finishes in minutes on a laptop CPU; paper uses the paper's sizes)")
     p.add_argument("--seeds", type=int, nargs="+", default=None,
                    help="training seeds (runs), trained together in one jit; default: the preset's")
-    p.add_argument("--run-dir", type=Path, default=None, help="run directory (default runs/<command>-<env>-<preset>)")
+    p.add_argument("--run-dir", type=Path, default=None, help="run directory (default runs/<command>-<env>-<preset>, and with --from-minari "
+                   "runs/<command>-<env>-<preset>-minari-<names>)")
     p.add_argument("--data-dir", type=Path, default=None, help="share datasets here instead of <run-dir>/data")
     p.add_argument("--trajectories", type=int, default=None, help="override the preset's number of training trajectories")
     p.add_argument("--train-steps", type=int, default=None, help="override the preset's number of train steps")
@@ -165,7 +166,7 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                    help="environments alive at once during evaluation (the episodes run in chunks; results "
                         "do not depend on it; 500 MetaWorld simulators take about 12 GB)")
     p.add_argument("--from-minari", nargs="+", default=None, metavar="NAME",
-                   help="train from these Minari datasets (python -m ltdt_jax.data export ... --minari NAME) "
+                   help="train from these Minari datasets (python -m ltdt_jax.minari_io export ... --minari NAME) "
                         "instead of generating data; each holds one task set in one language setting")
     p.add_argument("--eval-workers", type=int, default=None,
                    help="evaluation worker processes for the environments (default: one per core; 1: in this "
@@ -401,7 +402,10 @@ def resolve_teacher_options(args, name: str, options: Mapping | None) -> dict:
 
 
 def run_dir_for(args, command: str) -> Path:
-    run_dir = args.run_dir or Path("runs") / f"{command}-{args.env}-{args.preset}"
+    name = f"{command}-{args.env}-{args.preset}"
+    if getattr(args, "from_minari", None):  # a folder of its own: never the run the data was exported from
+        name += "-minari-" + "-".join(n.replace("/", "_") for n in args.from_minari)
+    run_dir = args.run_dir or Path("runs") / name
     run_dir.mkdir(parents=True, exist_ok=True)
     if not getattr(args, "coordinator", None):  # the processes of one multi-process run share it
         from experiments.lock import lock_run_dir

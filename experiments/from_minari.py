@@ -1,5 +1,6 @@
 """``--from-minari NAME ...``: an experiment trains from Minari datasets (exported with
-``python -m ltdt_jax.data export ... --minari NAME``) instead of generating its data.
+``python -m ltdt_jax.minari_io export ... --minari NAME``) instead of generating its data, in a run
+directory of its own (``runs/<command>-<env>-<preset>-minari-<names>`` unless ``--run-dir`` says).
 
 Each Minari dataset holds one task set in one language setting (recorded at export); a command
 asking for a (task set, setting) finds the dataset that holds it, reads its first N episodes (N as

@@ -22,15 +22,15 @@ shape, dtype and SHA-256 of every array. ``load_dataset`` checks all of them and
 
 A dataset can be exported as a Minari dataset (``ltdt_jax.minari_io``; needs the ``minari`` extra):
 
-    python -m ltdt_jax.data export runs/rq1-toy-smoke/data/<key>/pool_hf --minari ltdt/toy-pool_hf-v0
+    python -m ltdt_jax.minari_io export runs/rq1-toy-smoke/data/<key>/pool_hf --minari ltdt/toy-pool_hf-v0
 """
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import hashlib
 import json
 import os
+import runpy
 import shutil
 import uuid
 from pathlib import Path
@@ -331,32 +331,7 @@ def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None, normalise: boo
     return stats
 
 
-def main(argv=None) -> None:
-    """``python -m ltdt_jax.data export DATASET_DIR --minari NAME``."""
-    parser = argparse.ArgumentParser(prog="python -m ltdt_jax.data", description="Dataset tools.")
-    commands = parser.add_subparsers(dest="command", required=True)
-    export = commands.add_parser("export", help="write a dataset directory in another format")
-    export.add_argument("dataset", type=Path, help="a dataset directory, e.g. runs/<run>/data/<key>/pool_hf")
-    export.add_argument("--minari", required=True, metavar="NAME",
-                        help="Minari dataset id, e.g. ltdt/toy-pool_hf-v0, written under $MINARI_DATASETS_PATH "
-                             "(default ~/.minari/datasets)")
-    export.add_argument("--overwrite", action="store_true", help="replace a Minari dataset of that id")
-    export.add_argument("--author", default=None, help="author recorded in the Minari metadata")
-    export.add_argument("--author-email", default=None, help="author's contact recorded in the Minari metadata")
-    export.add_argument("--code-permalink", default=None, help="link to the code version that made the data")
-    args = parser.parse_args(argv)
-    try:
-        from ltdt_jax.minari_io import to_minari
-    except ImportError as err:
-        raise SystemExit(f"error: Minari export needs the minari package (pip install -e '.[minari]'): {err}")
-    try:
-        out = to_minari(args.dataset, args.minari, author=args.author, author_email=args.author_email,
-                        code_permalink=args.code_permalink, overwrite=args.overwrite)
-    except (DatasetError, ValueError, FileExistsError) as err:
-        raise SystemExit(f"error: {err}")
-    print(f"wrote Minari dataset {args.minari}: {out.total_episodes} episodes, {out.total_steps} steps, "
-          f"in {Path(out.storage.data_path).parent}")
-
-
 if __name__ == "__main__":
-    main()
+    # ``python -m ltdt_jax.data export DATASET_DIR --minari NAME``, the Minari export's first home, runs
+    # ``python -m ltdt_jax.minari_io`` with the same arguments (that module imports this one).
+    runpy.run_module("ltdt_jax.minari_io", run_name="__main__", alter_sys=True)

@@ -1,8 +1,10 @@
-"""Minari round trip: a generated dataset exported with ``python -m ltdt_jax.data export ...
+"""Minari round trip: a generated dataset exported with ``python -m ltdt_jax.minari_io export ...
 --minari NAME`` is a real Minari dataset (read back with ``minari.load_dataset``) whose
 observations carry the state, the task and the step's feedback text; read back into our format
 (the text embedded again through the sentence cache) it is the same data, and it trains to the
 same agent. Minari datasets live in a temporary MINARI_DATASETS_PATH; nothing is downloaded."""
+from pathlib import Path
+
 import numpy as np
 import pytest
 
@@ -47,7 +49,7 @@ def same_data(a: D.Dataset, b: D.Dataset) -> None:
 
 
 def test_export_is_a_minari_dataset_with_text_in_its_observations(toy_dataset, minari_root, capsys):
-    D.main(["export", str(toy_dataset), "--minari", NAME])
+    minari_io.main(["export", str(toy_dataset), "--minari", NAME])
     assert "12 episodes" in capsys.readouterr().out
     files = list((minari_root / NAME).rglob("*.hdf5"))
     assert files and all(f.stat().st_size > 0 for f in files)
@@ -69,8 +71,9 @@ def test_export_is_a_minari_dataset_with_text_in_its_observations(toy_dataset, m
         assert episode.terminations[-1] == (original.rewards[i, L - 1] != 0) != episode.truncations[-1]
         assert loaded.observation_space.contains({k: v[0] for k, v in obs.items()})
     assert minari_io.minari_meta(loaded)["language_setting"] == "pool_hf"
-    with pytest.raises(SystemExit, match="already exists"):  # and the first one is kept
-        D.main(["export", str(toy_dataset), "--minari", NAME])
+    with pytest.raises(SystemExit) as exit:  # and the first one is kept
+        minari_io.main(["export", str(toy_dataset), "--minari", NAME])
+    assert exit.value.code == 2 and "already exists" in capsys.readouterr().err
     assert minari.load_dataset(NAME).total_episodes == 12
 
 
@@ -113,7 +116,7 @@ def test_text_observations_travel_too(encoder, tmp_path):
     ds.meta = {"env": "alfworld", "task_set": "rq1", "language_setting": "pool_hf", "combine": "join",
                "generator": {"env_kwargs": {"split": "train"}}}
     path = D.write_dataset(ds, tmp_path / "alfworld")
-    loaded = minari_io.to_minari(path, "ltdt/alfworld-test-v0")
+    loaded = minari_io.to_minari(path, "ltdt/alfworld-test-v0", infos=False, reference_episodes=0)  # random data
     assert "observation_text" in loaded.observation_space.spaces
     back = minari_io.from_minari("ltdt/alfworld-test-v0", encoder)
     v = ds.valid
@@ -163,3 +166,147 @@ def test_experiment_trains_from_a_minari_dataset(toy_dataset, encoder, tmp_path)
     (used,) = (run_dir / "data").glob("minari-*/pool_hf")
     same_data(D.load_dataset(toy_dataset), D.load_dataset(used))
     assert [r["setting"] for r in json.loads((run_dir / "results.json").read_text())["rows"]] == ["pool_hf"]
+
+
+def test_the_old_export_command_runs_the_new_one(toy_dataset, minari_root):
+    """``python -m ltdt_jax.data export ... --minari NAME`` still exports (through ltdt_jax.minari_io)."""
+    import os
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "ltdt_jax.data", "export", str(toy_dataset), "--minari", NAME,
+                           "--no-infos", "--reference-episodes", "0"], capture_output=True, text=True, timeout=300,
+                          env={**os.environ, "MINARI_DATASETS_PATH": str(minari_root)})
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert "wrote Minari dataset ltdt/toy-pool_hf-v0: 12 episodes" in done.stdout
+
+
+def test_export_metadata_a_minari_user_reads(toy_dataset, minari_root, tmp_path):
+    """Author, email and code permalink (from flags, else git), the evaluation environment,
+    reference scores (random and expert), each step's info, a namespace description, and no
+    path of the exporting machine."""
+    import json
+
+    from minari.namespace import get_namespace_metadata
+
+    minari_io.to_minari(toy_dataset, NAME, author="Ada", author_email="ada@example.org")
+    loaded = minari.load_dataset(NAME)
+    meta = loaded.storage.metadata
+    assert meta["author"] == {"Ada"} and meta["author_email"] == {"ada@example.org"}
+    assert meta["code_permalink"] and minari_io.git_code_permalink() == meta["code_permalink"]
+    assert meta["ref_min_score"] < meta["ref_max_score"] == 1.0  # the toy expert always reaches the goal
+    assert meta["num_episodes_average_score"] == minari_io.REFERENCE_EPISODES
+    np.testing.assert_allclose(minari.get_normalized_score(loaded, np.array([meta["ref_max_score"]])), [1.0])
+    assert "description" in get_namespace_metadata("ltdt")
+    stored = json.dumps({k: str(v) for k, v in meta.items()})
+    for path in (str(toy_dataset), str(tmp_path), str(minari_root), str(Path.home()), "/work/", "/root/"):
+        assert path not in stored, path
+    pool = minari_io.minari_meta(loaded)["pool"]
+    assert pool["name"] == "pool.json" and len(pool["sha256"]) == 64
+
+    original = D.load_dataset(toy_dataset)
+    env = loaded.recover_environment()
+    for i, episode in enumerate(loaded.iterate_episodes()):
+        infos, L = episode.infos, len(episode)
+        assert len(infos["expert_action"]) == L + 1 and not infos["hindsight"][0]
+        assert infos["expert_action_valid"][:L].all()
+        np.testing.assert_array_equal(infos["executed_action"][1:], episode.actions)
+        assert infos["expert_length"][0] == original.meta["expert_lengths"][i]
+        # The infos are those of the environment Minari recovers, replayed from the episode's seed.
+        _, info = env.reset(seed=int(original.meta["trajectory_seeds"][i]))
+        assert info["expert_action"] == infos["expert_action"][0] and info["foresight"] == infos["foresight"][0].decode()
+
+
+def test_metaworld_evaluation_environment_has_the_disturbances():
+    pytest.importorskip("metaworld")
+    from envs.metaworld import SPEC
+
+    meta = {"env": "metaworld", "task_set": "rq1"}
+    assert SPEC.eval_task_set("rq1") != "rq1"
+    assert minari_io._eval_env_spec(meta).kwargs["disturbances"] is True
+    assert not minari_io._env_spec_and_spaces(meta)[0].kwargs.get("disturbances")
+
+
+def _flip_state_bytes(minari_root, episode=0):
+    """Flip 8 bytes of an episode's state data in the hdf5 file itself (not through h5py)."""
+    import h5py
+
+    (path,) = (minari_root / NAME).rglob("main_data.hdf5")
+    with h5py.File(path, "r") as f:
+        info = f[f"episode_{episode}/observations/state"].id.get_chunk_info(0)
+    with open(path, "r+b") as f:
+        f.seek(info.byte_offset)
+        data = bytearray(f.read(8))
+        f.seek(info.byte_offset)
+        f.write(bytes(b ^ 0xFF for b in data))
+    return path
+
+
+def test_damaged_minari_bytes_are_refused_naming_the_dataset_and_the_fix(toy_dataset, minari_root, encoder, capsys,
+                                                                          tmp_path):
+    from experiments import rq1
+
+    minari_io.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
+    path = _flip_state_bytes(minari_root)
+    with pytest.raises(D.DatasetError) as err:
+        minari_io.from_minari(NAME, encoder)
+    message = str(err.value)
+    assert NAME in message and str(path) in message and "episode 0 does not match the checksum" in message
+    assert "python -m ltdt_jax.minari_io export DATASET_DIR --minari ltdt/toy-pool_hf-v0 --overwrite" in message
+    with pytest.raises(SystemExit) as exit:  # the experiment stops in one line, before training
+        rq1.main(["--env", "toy", "--run-dir", str(tmp_path / "run"), "--no-progress", "--from-minari", NAME,
+                  "--settings", "pool_hf", "--train-steps", "2", "--eval-episodes", "1", "--seeds", "0"])
+    lines = capsys.readouterr().err.strip().split("\n")
+    assert exit.value.code == 1 and lines[-1].startswith("error: Minari dataset ltdt/toy-pool_hf-v0")
+    assert not (tmp_path / "run" / "results.json").exists()
+
+
+def test_damaged_minari_structure_is_refused_in_one_line(toy_dataset, minari_root, capsys, tmp_path):
+    from experiments import rq1
+
+    minari_io.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
+    (path,) = (minari_root / NAME).rglob("main_data.hdf5")
+    with open(path, "r+b") as f:  # the superblock: the file no longer opens
+        f.write(b"\0" * 64)
+    with pytest.raises(SystemExit) as exit:
+        rq1.main(["--env", "toy", "--run-dir", str(tmp_path / "run"), "--no-progress", "--from-minari", NAME,
+                  "--settings", "pool_hf"])
+    lines = capsys.readouterr().err.strip().split("\n")  # progress lines, then the error in one line
+    assert exit.value.code == 1 and "Traceback" not in "".join(lines)
+    assert lines[-1].startswith(f"error: Minari dataset {NAME}") and [l[:6] for l in lines].count("error:") == 1
+    assert "damaged" in lines[-1] and "--overwrite" in lines[-1]
+
+
+def test_a_foreign_dataset_without_checksums_is_checked_for_finite_values(toy_dataset, minari_root, encoder):
+    import json
+
+    import h5py
+
+    minari_io.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
+    meta_file = next((minari_root / NAME).rglob("metadata.json"))
+    meta = json.loads(meta_file.read_text())
+    del meta[minari_io.CHECKSUM_KEY], meta[minari_io.META_KEY]  # as a dataset made elsewhere would be
+    meta_file.write_text(json.dumps(meta))
+    assert minari_io.from_minari(NAME, encoder).num_trajectories == 12  # undamaged: read as before
+    (path,) = (minari_root / NAME).rglob("main_data.hdf5")
+    with h5py.File(path, "r+") as f:
+        f["episode_3/rewards"][1] = np.nan
+    with pytest.raises(D.DatasetError, match="episode 3 holds non-finite rewards.*fix or replace the dataset"):
+        minari_io.from_minari(NAME, encoder)
+    with h5py.File(path, "r+") as f:
+        f["episode_3/rewards"][1] = 0.0
+        f["episode_5/actions"][0] = 7
+    with pytest.raises(D.DatasetError, match="episode 5 holds actions outside the action space"):
+        minari_io.from_minari(NAME, encoder)
+
+
+def test_from_minari_runs_in_a_directory_of_its_own(tmp_path, monkeypatch):
+    import argparse
+
+    from experiments.common import run_dir_for
+
+    monkeypatch.chdir(tmp_path)
+    args = argparse.Namespace(run_dir=None, env="toy", preset="smoke", from_minari=[NAME], coordinator=None)
+    assert run_dir_for(args, "rq1") == Path("runs/rq1-toy-smoke-minari-ltdt_toy-pool_hf-v0")
+    args.from_minari = None
+    assert run_dir_for(args, "rq1") == Path("runs/rq1-toy-smoke")
