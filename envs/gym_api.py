@@ -98,9 +98,8 @@ class PlainInfo(gymnasium.Wrapper, RecordConstructorArgs):
             else:
                 raise KeyError(f"PlainInfo: info key {key!r} of {type(self.env.unwrapped).__name__} has no plain "
                                "form; add it to envs.gym_api")
-        if self._keys is not None and set(out) != set(self._keys):
-            missing = sorted(set(self._keys) - set(out))
-            extra = sorted(set(out) - set(self._keys))
+        if self._keys is not None and set(out) != self._keys:
+            missing, extra = sorted(self._keys - set(out)), sorted(set(out) - self._keys)
             raise KeyError(f"PlainInfo: {type(self.env.unwrapped).__name__}'s info keys changed (missing {missing}, "
                            f"new {extra}); every key must be given at reset and at every step")
         return out

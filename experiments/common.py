@@ -173,8 +173,13 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                         "process; Messenger always steps as one NumPy batch)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-tensorboard", action="store_true",
-                   help="no TensorBoard event files (by default each agent's training and evaluations are "
-                        "logged under agents/<agent>/tensorboard/; view with tensorboard --logdir runs/)")
+                   help="no TensorBoard event files (by default each agent's training, hyperparameters and "
+                        "evaluations are logged under <run-dir>/tensorboard/<agent>/seed_<n>; view with "
+                        "tensorboard --logdir <run-dir>/tensorboard)")
+    p.add_argument("--eval-every", type=int, default=None, metavar="N",
+                   help="also evaluate each agent every N train steps while it trains (the command's --teacher, "
+                        "or simulated-human, on its data's task set), logged to TensorBoard; off by default "
+                        "(the agents and results are the same either way)")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not use JAX's persistent compilation cache (ltdt_jax/compile_cache.py)")
     p.add_argument("--parallel", default="none", choices=PARALLEL_MODES,
@@ -234,7 +239,7 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of: {', '.join(PRESETS)}")
     for name in ("trajectories", "train_steps", "eval_episodes", "workers", "eval_max_envs", "eval_workers",
-                 "batch_size"):
+                 "batch_size", "eval_every"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
@@ -736,7 +741,7 @@ class Context:
 
     def agent(self, name: str, dataset_path: Path, init_from: Path | None = None, adapt: bool = False) -> Path:
         """Train (or resume, or reuse) the agents of all seeds on a dataset; returns the agent dir."""
-        from ltdt_jax.checkpoint import Checkpointer, load_agent
+        from ltdt_jax.checkpoint import Checkpointer, has_step, load_agent
         from ltdt_jax.config import to_dict
         from ltdt_jax.data import DatasetError, content_checksums, load_dataset
         from ltdt_jax.train import train
@@ -762,15 +767,22 @@ class Context:
             _, _, init_params, _, _ = load_agent(init_from / "checkpoints")
         self.log(f"training {name} ({len(self.seeds)} seeds, {train_cfg.num_steps} steps) in {agent_dir}")
         atlas = self.atlas() if model_cfg.state_encoder == "tiles" else None
-        with self.times("training"):
-            result = train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
-                           init_params=init_params, extra_meta={"agent": name}, progress=self.progress, log=self.log,
-                           tensorboard=tblog.enabled(self.args),
-                           # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
-                           parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
-        compiling = getattr(result, "compile_seconds", 0.0)  # train's first chunk calls
-        self.times.seconds["training"] -= compiling
-        self.times.seconds["compile"] += compiling
+        every = getattr(self.args, "eval_every", None)
+        # --eval-every: training in slices (each resumes exactly where the last one saved), an
+        # evaluation after each; without it one call, as before.
+        for stop in [*(range(every, train_cfg.num_steps, every) if every else ()), None]:
+            with self.times("training"):
+                result = train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
+                               init_params=init_params, extra_meta={"agent": name}, progress=self.progress,
+                               log=self.log, tensorboard=tblog.enabled(self.args), stop_at=stop,
+                               # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
+                               parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
+            compiling = getattr(result, "compile_seconds", 0.0)  # train's first chunk calls
+            self.times.seconds["training"] -= compiling
+            self.times.seconds["compile"] += compiling
+            if stop is not None and has_step(agent_dir / "checkpoints", stop):  # (else evaluated and pruned before)
+                self.evaluation(agent_dir, dataset.meta.get("task_set", "rq1"),
+                                getattr(self.args, "teacher", None) or "simulated-human", step=stop)
         write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
         return agent_dir
 
@@ -797,10 +809,11 @@ class Context:
 
     def evaluation(self, agent_dir: Path, task_set: str, teacher: str, teacher_options: Mapping | None = None,
                    eval_offset: int = EVAL_SEED_OFFSET, eval_pool: Path | None = None,
-                   env_overrides: Mapping[str, Any] | None = None) -> dict:
+                   env_overrides: Mapping[str, Any] | None = None, step: int | None = None) -> dict:
         """Per-episode results of every seed's agent with one teacher (cached by key), worded from
         the test split of ``eval_pool`` (default: --eval-pool, else the training pool);
-        ``env_overrides`` are extra environment keyword arguments (part of the key when given)."""
+        ``env_overrides`` are extra environment keyword arguments (part of the key when given);
+        ``step`` evaluates the checkpoint of that train step instead of the last (--eval-every)."""
         from ltdt_jax.checkpoint import checkpoint_reads_constant_std_as_one, load_agent
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
@@ -813,12 +826,13 @@ class Context:
         key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": said_by(options),
                       "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder,
                       "pool": file_digest(eval_pool),  # the pool the teacher words its feedback from
-                      "teachers": TEACHERS_VERSION, **({"env": dict(env_overrides)} if env_overrides else {}), **fixed})
+                      "teachers": TEACHERS_VERSION, **({"env": dict(env_overrides)} if env_overrides else {}), **fixed,
+                      **({"step": step} if step is not None else {})})
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
         cached = read_checked_json(out, self.log)
         if cached is not None:
             return cached
-        model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
+        model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints", step=step)
         env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}),
                           **(env_overrides or {}))
         seeds = [eval_offset + i for i in range(self.eval_episodes)]
@@ -837,7 +851,8 @@ class Context:
                   "eval_pool": str(eval_pool), "episodes": report.episodes, "per_agent": report.per_agent,
                   "overall": report.overall, "teacher_stats": report.teacher_stats}
         write_checked_json(out, result)
-        tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps, tblog.enabled(self.args))
+        tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps if step is None else step,
+                             tblog.enabled(self.args))
         return result
 
 

@@ -1,13 +1,23 @@
 """TensorBoard event files for training and evaluation, written with ``tensorboardX`` (no
-TensorFlow), so ``tensorboard --logdir runs/`` shows every agent of every run.
+TensorFlow), so ``tensorboard --logdir runs/<run>/tensorboard`` shows every agent of a run.
 
-Each agent directory gets one TensorBoard run per seed, so the seeds of an agent are curves side
-by side:
+Each agent gets one TensorBoard run per seed, named ``<agent>/seed_<s>`` (the agent's name, e.g.
+``rq1-pool_hf``, without its key), so the seeds of an agent are curves side by side:
 
-    <agent_dir>/tensorboard/seed_<s>/events.out.tfevents.*
+    runs/<run>/tensorboard/<agent>/seed_<s>/events.out.tfevents.*
         train/loss, train/grad_norm, train/lr, train/steps_per_s    every train chunk
         eval/<task set>/<teacher>/<metric>                          each evaluation, at the
-                                                                    agent's last train step
+                                                                    agent's train step (its last
+                                                                    one, and with --eval-every N
+                                                                    every N steps)
+        hyperparameters (the HParams plugin's session start info)   the agent, its seed, its
+                                                                    data and its model and train
+                                                                    configurations, so the HParams
+                                                                    view puts agents side by side
+
+A second agent of the same name in a run (another configuration: another key) gets the agent
+directory's full name instead. An agent trained outside a run's ``agents/`` folder keeps its
+runs in ``<agent_dir>/tensorboard/seed_<s>``.
 
 Only process 0 of a multi-process run writes (every process trains and evaluates the same thing).
 ``read_scalars`` reads an event file back without TensorBoard (the TFRecord framing, CRCs
@@ -15,15 +25,22 @@ checked), for tests and quick looks.
 """
 from __future__ import annotations
 
+import dataclasses
+import json
 import struct
 import sys
+import uuid
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
 SUBDIR = "tensorboard"
+OWNER_FILE = "agent.txt"  # in <run>/tensorboard/<agent>/: the agent directory whose runs these are
 EVAL_METRICS = ("success", "return", "path_weighted_return", "length")
+# Dataset metadata worth a column in the HParams view (the rest is in the agent's checkpoints).
+DATA_HPARAMS = ("env", "task_set", "language_setting", "combine", "train_silence", "part_drop", "word_noise",
+                "mix_parts", "pool_styles")
 
 
 def enabled(args) -> bool:
@@ -39,8 +56,47 @@ def _is_writer_process() -> bool:
     return jax.process_index() == 0
 
 
+def board_dir(agent_dir: str | Path) -> Path:
+    """Where an agent's TensorBoard runs go (module docstring): ``<run>/tensorboard/<agent>`` for
+    an agent of a run (``<run>/agents/<agent>-<key>``), else ``<agent_dir>/tensorboard``."""
+    agent_dir = Path(agent_dir)
+    if agent_dir.parent.name != "agents" or "-" not in agent_dir.name:
+        return agent_dir / SUBDIR
+    root = agent_dir.parent.parent / SUBDIR
+    short = root / agent_dir.name.rsplit("-", 1)[0]
+    owner = short / OWNER_FILE
+    if not owner.is_file():
+        short.mkdir(parents=True, exist_ok=True)
+        owner.write_text(agent_dir.name + "\n")
+    return short if owner.read_text().strip() == agent_dir.name else root / agent_dir.name
+
+
 def seed_dir(agent_dir: str | Path, seed: int) -> Path:
-    return Path(agent_dir) / SUBDIR / f"seed_{int(seed)}"
+    return board_dir(agent_dir) / f"seed_{int(seed)}"
+
+
+def hparams(model_cfg, train_cfg, dataset_meta: Mapping[str, Any], agent: str) -> dict[str, Any]:
+    """An agent's hyperparameters as the HParams plugin takes them (str, float, int or bool):
+    ``agent``, ``data/<key>`` (``DATA_HPARAMS``), ``model/<field>``, ``train/<field>``."""
+    out: dict[str, Any] = {"agent": agent}
+    parts = [("data", {k: dataset_meta.get(k) for k in DATA_HPARAMS if k in dataset_meta}),
+             ("model", dataclasses.asdict(model_cfg)), ("train", dataclasses.asdict(train_cfg))]
+    for prefix, values in parts:
+        for key, value in values.items():
+            if value is None:
+                continue
+            if not isinstance(value, (str, bool, int, float)):
+                value = json.dumps(value, default=str)
+            out[f"{prefix}/{key}"] = value
+    return out
+
+
+def _write_hparams(writer, values: Mapping[str, Any]) -> None:
+    """The HParams plugin's session start info for ``values`` in ``writer``'s run. No experiment
+    summary: the plugin then takes the hyperparameters from every run's session and the metrics
+    from every scalar the runs hold, evaluations written later included."""
+    _, session_start, _ = _tensorboardx().summary.hparams(dict(values), {})
+    writer._get_file_writer().add_summary(session_start)
 
 
 def _tensorboardx():
@@ -65,8 +121,10 @@ def _writer(log_dir: Path):
     SummaryWriter = _tensorboardx().SummaryWriter
 
     log_dir.mkdir(parents=True, exist_ok=True)
-    # flush_secs: a long chunk's curve shows up without waiting for the default two minutes.
-    return SummaryWriter(logdir=str(log_dir), flush_secs=10)
+    # flush_secs: a long chunk's curve shows up without waiting for the default two minutes. The
+    # suffix: a file is named by the second it was opened in, and a second writer of the same run
+    # in that second (an evaluation, then the next training slice of --eval-every) would replace it.
+    return SummaryWriter(logdir=str(log_dir), flush_secs=10, filename_suffix=f".{uuid.uuid4().hex[:8]}")
 
 
 class TrainLog:
@@ -75,10 +133,14 @@ class TrainLog:
     With ``enabled=False`` (or on a process other than 0) every method does nothing.
     """
 
-    def __init__(self, agent_dir: str | Path, seeds: Sequence[int], enabled: bool = True):
+    def __init__(self, agent_dir: str | Path, seeds: Sequence[int], enabled: bool = True,
+                 hparams: Mapping[str, Any] | None = None):
         self.seeds = [int(s) for s in seeds]
         self.writers = ([_writer(seed_dir(agent_dir, s)) for s in self.seeds]
                         if enabled and _is_writer_process() else [])
+        if hparams is not None:
+            for seed, writer in zip(self.seeds, self.writers):
+                _write_hparams(writer, {**hparams, "seed": seed})
 
     def log(self, step: int, loss: Sequence[float], grad_norm: Sequence[float], lr: float,
             steps_per_s: float) -> None:
@@ -174,4 +236,5 @@ def read_scalars(path: str | Path) -> list[tuple[str, int, float]]:
     return out
 
 
-__all__ = ["SUBDIR", "TrainLog", "enabled", "evaluation_tag", "log_evaluation", "read_scalars", "seed_dir"]
+__all__ = ["SUBDIR", "TrainLog", "board_dir", "enabled", "evaluation_tag", "hparams", "log_evaluation", "read_scalars",
+           "seed_dir"]

@@ -293,7 +293,7 @@ def train(
     every process (call ``ltdt_jax.parallel.initialize`` first on several hosts); ``none`` is the
     single-device path.
     ``tensorboard`` also writes the loss, learning rate and speed of each seed as TensorBoard
-    event files under ``run_dir/tensorboard/seed_<s>/`` (``ltdt_jax.tblog``).
+    event files, with the agent's hyperparameters, under ``tblog.seed_dir(run_dir, s)``.
     ``log`` receives "resuming <agent> from step N" when a checkpoint is resumed.
     """
     check_compatible(dataset, model_cfg, where=str(dataset.meta.get("path", "dataset")))
@@ -307,7 +307,9 @@ def train(
     seed_array = jnp.asarray(seeds, jnp.int32)
 
     ckpt = Checkpointer(run_dir / "checkpoints", max_to_keep=train_cfg.max_to_keep)
-    board = tblog.TrainLog(run_dir, seeds, enabled=tensorboard)
+    board = tblog.TrainLog(run_dir, seeds, enabled=tensorboard,
+                           hparams=tblog.hparams(model_cfg, train_cfg, dataset.meta,
+                                                 (extra_meta or {}).get("agent", run_dir.name)))
     try:
         state = _initial_state(ckpt, model_cfg, train_cfg, seeds, init_params)
         step = int(np.asarray(state["step"])[0])

@@ -105,3 +105,68 @@ def test_writing_events_does_not_load_pytorch(tmp_path):
     out = subprocess.run([sys.executable, "-c", code, str(tmp_path)], capture_output=True, text=True,
                          env=dict(os.environ, PYTHONPATH=str(Path(__file__).parents[1])))
     assert out.returncode == 0, out.stderr
+
+
+def _tensorboard_view(logdir):
+    """What TensorBoard's own reader makes of a log directory: {run: (hparams, scalar tags)}."""
+    pytest.importorskip("tensorboard")
+    from tensorboard.backend.event_processing.plugin_event_multiplexer import EventMultiplexer
+    from tensorboard.plugins.hparams import metadata as hp_metadata
+
+    mux = EventMultiplexer()
+    mux.AddRunsFromDirectory(str(logdir))
+    mux.Reload()
+    content = mux.PluginRunToTagToContent(hp_metadata.PLUGIN_NAME)
+    view = {}
+    for run in mux.Runs():
+        hparams = {}
+        for tag, raw in content.get(run, {}).items():
+            if tag == hp_metadata.SESSION_START_INFO_TAG:
+                info = hp_metadata.parse_session_start_info_plugin_data(raw)
+                for key, value in info.hparams.items():
+                    kind = value.WhichOneof("kind")
+                    hparams[key] = getattr(value, kind)
+        view[run] = (hparams, set(mux.GetAccumulator(run).Tags()["tensors"]))
+    return view
+
+
+def test_tensorboard_reads_short_run_names_and_hyperparameters(tmp_path):
+    """An agent of a run logs under <run>/tensorboard/<agent>/seed_<n>, which TensorBoard shows as
+    the run <agent>/seed_<n>, with the agent's hyperparameters in the HParams plugin's format."""
+    agent_dir = tmp_path / "run" / "agents" / "rq1-pool_hf-0123456789ab"
+    dataset = random_dataset()
+    dataset.meta.update(language_setting="pool_hf", task_set="rq1")
+    train(MODEL, TRAIN, dataset, agent_dir, seeds=(0, 3), progress=False, extra_meta={"agent": "rq1-pool_hf"})
+    assert tblog.seed_dir(agent_dir, 3) == tmp_path / "run" / "tensorboard" / "rq1-pool_hf" / "seed_3"
+    view = _tensorboard_view(tmp_path / "run" / "tensorboard")
+    assert set(view) == {"rq1-pool_hf/seed_0", "rq1-pool_hf/seed_3"}
+    for seed in (0, 3):
+        hparams, tags = view[f"rq1-pool_hf/seed_{seed}"]
+        assert hparams["agent"] == "rq1-pool_hf" and hparams["seed"] == seed
+        assert hparams["data/language_setting"] == "pool_hf" and hparams["data/task_set"] == "rq1"
+        assert hparams["train/learning_rate"] == pytest.approx(TRAIN.learning_rate)
+        assert hparams["model/embed_dim"] == MODEL.embed_dim and hparams["model/state_shape"] == "[3]"
+        assert {"train/loss", "train/lr"} <= tags
+    # Another configuration of the same agent (another key) keeps its own runs.
+    other = agent_dir.with_name("rq1-pool_hf-ba9876543210")
+    assert tblog.seed_dir(other, 0) == tmp_path / "run" / "tensorboard" / other.name / "seed_0"
+    assert tblog.seed_dir(agent_dir, 0).parent.name == "rq1-pool_hf"
+
+
+@pytest.mark.slow
+def test_eval_every_logs_evaluations_during_training_and_changes_no_result(tmp_path):
+    from experiments import rq1
+
+    fast = ["--env", "toy", "--no-progress", "--train-steps", "40", "--eval-episodes", "4", "--trajectories", "20",
+            "--seeds", "0", "--settings", "pool_hf"]
+    rq1.run([*fast, "--run-dir", str(tmp_path / "every"), "--eval-every", "15"])
+    rq1.run([*fast, "--run-dir", str(tmp_path / "plain")])
+    rows = [json.loads((tmp_path / d / "results.json").read_text())["rows"] for d in ("every", "plain")]
+    assert rows[0] == rows[1]
+    view = _tensorboard_view(tmp_path / "every" / "tensorboard")
+    assert set(view) == {"rq1-pool_hf/seed_0"}
+    scalars = tblog.read_scalars(tmp_path / "every" / "tensorboard")
+    steps = sorted(step for tag, step, _ in scalars if tag == "eval/rq1/simulated-human/success")
+    assert steps == [15, 30, 40]
+    assert not [s for tag, s, _ in tblog.read_scalars(tmp_path / "plain" / "tensorboard")
+                if tag.startswith("eval/") and s != 40]
