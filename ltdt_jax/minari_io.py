@@ -68,6 +68,9 @@ NAMESPACE_DESCRIPTION = (
     "feedback. Make the environments with `import envs` (this repository) and `recover_environment()`.")
 REFERENCE_SEED_OFFSET = 1_000_000  # the evaluation's episode seeds (experiments.common.EVAL_SEED_OFFSET)
 REFERENCE_EPISODES = 20
+# What evaluation adds to an environment's keyword arguments (experiments.common.EVAL_ENV_KWARGS,
+# which this layer does not import): ALFWorld evaluates on the held-out games.
+EVAL_ENV_KWARGS = {"alfworld": {"split": "eval"}}
 NO_REFERENCE_SCORES = {"alfworld"}  # an episode costs seconds: not cheap to measure
 REPO_ROOT = Path(__file__).resolve().parents[1]
 TEXT_FIELDS = ("task", "feedback")
@@ -106,6 +109,8 @@ def _env_kwargs(meta: dict, evaluation: bool = False) -> dict:
         task_set = spec.eval_task_set(task_set)
     kwargs = dict(spec.tasks[task_set].env_kwargs) if task_set in spec.tasks else {}
     kwargs.update((meta.get("generator") or {}).get("env_kwargs") or {})
+    if evaluation:
+        kwargs.update(EVAL_ENV_KWARGS.get(meta["env"], {}))
     return kwargs
 
 

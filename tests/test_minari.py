@@ -220,11 +220,16 @@ def test_export_metadata_a_minari_user_reads(toy_dataset, minari_root, tmp_path)
 def test_metaworld_evaluation_environment_has_the_disturbances():
     pytest.importorskip("metaworld")
     from envs.metaworld import SPEC
+    from experiments.common import EVAL_ENV_KWARGS
 
     meta = {"env": "metaworld", "task_set": "rq1"}
     assert SPEC.eval_task_set("rq1") != "rq1"
     assert minari_io._eval_env_spec(meta).kwargs["disturbances"] is True
     assert not minari_io._env_spec_and_spaces(meta)[0].kwargs.get("disturbances")
+    assert minari_io.EVAL_ENV_KWARGS == EVAL_ENV_KWARGS  # the evaluation's own (ALFWorld: held-out games)
+    alfworld = {"env": "alfworld", "task_set": "rq1", "generator": {"env_kwargs": {"split": "train"}}}
+    assert minari_io._env_kwargs(alfworld, evaluation=True)["split"] == "eval"
+    assert minari_io._env_kwargs(alfworld)["split"] == "train"
 
 
 def _flip_state_bytes(minari_root, episode=0):
