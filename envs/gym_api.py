@@ -22,9 +22,11 @@ protocol's ``info`` into plain values, and leaves the project's environments as 
                             -1; ``admissible_count`` rows are real. ``admissible_commands``: the
                             same actions as text, one per line
 
-Every id's ``info`` holds the same keys at ``reset`` and at every step: those above, but
-``admissible`` and its two companions only for ALFWorld (an environment that does not give a
-key has its empty value there: "", False, -1).
+Every id's ``info`` holds the same keys at ``reset`` and at every step: those of the above its
+environment gives (``carrying`` is Messenger's; ``admissible``, ``observation_text``, ``game``
+and the like ALFWorld's), and for every id ``expert_length``, ``configuration`` (default: the
+task) and the ``STEP_KEYS`` below, with their empty value ("", False, -1) where the environment
+has none.
 
 ``TaskObservation`` puts the task text into the observation, as minigrid's mission:
 ``gym.make_vec(id, 4, wrappers=[TaskObservation])`` observes ``{"state": ..., "task": str}`` (ALFWorld's
