@@ -130,7 +130,8 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                    "(smoke finishes in minutes on a laptop CPU; paper uses the paper's sizes)")
     p.add_argument("--seeds", type=int, nargs="+", default=None,
                    help="training seeds (runs), trained together in one jit; default: the preset's")
-    p.add_argument("--run-dir", type=Path, default=None, help="run directory (default runs/<command>-<env>-<preset>)")
+    p.add_argument("--run-dir", type=Path, default=None, help="run directory (default runs/<command>-<env>-<preset>, and with --from-minari "
+                   "runs/<command>-<env>-<preset>-minari-<names>)")
     p.add_argument("--data-dir", type=Path, default=None, help="share datasets here instead of <run-dir>/data")
     p.add_argument("--trajectories", type=int, default=None, help="override the preset's number of training trajectories")
     p.add_argument("--train-steps", type=int, default=None, help="override the preset's number of train steps")
@@ -165,15 +166,20 @@ def base_parser(description: str, envs: Sequence[str] = KNOWN_ENVS, default_env:
                    help="environments alive at once during evaluation (the episodes run in chunks; results "
                         "do not depend on it; 500 MetaWorld simulators take about 12 GB)")
     p.add_argument("--from-minari", nargs="+", default=None, metavar="NAME",
-                   help="train from these Minari datasets (python -m ltdt_jax.data export ... --minari NAME) "
+                   help="train from these Minari datasets (python -m ltdt_jax.minari_io export ... --minari NAME) "
                         "instead of generating data; each holds one task set in one language setting")
     p.add_argument("--eval-workers", type=int, default=None,
                    help="evaluation worker processes for the environments (default: one per core; 1: in this "
                         "process; Messenger always steps as one NumPy batch)")
     p.add_argument("--no-progress", action="store_true", help="no progress bars")
     p.add_argument("--no-tensorboard", action="store_true",
-                   help="no TensorBoard event files (by default each agent's training and evaluations are "
-                        "logged under agents/<agent>/tensorboard/; view with tensorboard --logdir runs/)")
+                   help="no TensorBoard event files (by default each agent's training, hyperparameters and "
+                        "evaluations are logged under <run-dir>/tensorboard/<agent>/seed_<n>; view with "
+                        "tensorboard --logdir <run-dir>/tensorboard)")
+    p.add_argument("--eval-every", type=int, default=None, metavar="N",
+                   help="also evaluate each agent every N train steps while it trains (the command's --teacher, "
+                        "or simulated-human, on its data's task set), logged to TensorBoard; off by default "
+                        "(the agents and results are the same either way)")
     p.add_argument("--no-compile-cache", action="store_true",
                    help="do not use JAX's persistent compilation cache (ltdt_jax/compile_cache.py)")
     p.add_argument("--parallel", default="none", choices=PARALLEL_MODES,
@@ -240,7 +246,7 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
     if args.preset not in PRESETS:
         raise UsageError(f"unknown preset {args.preset!r}; choose one of: {', '.join(PRESETS)}")
     for name in ("trajectories", "train_steps", "eval_episodes", "workers", "eval_max_envs", "eval_workers",
-                 "batch_size"):
+                 "batch_size", "eval_every"):
         value = getattr(args, name, None)
         if value is not None and value < 1:
             raise UsageError(f"--{name.replace('_', '-')} must be at least 1, got {value}")
@@ -417,7 +423,10 @@ def resolve_teacher_options(args, name: str, options: Mapping | None) -> dict:
 
 
 def run_dir_for(args, command: str) -> Path:
-    run_dir = args.run_dir or Path("runs") / f"{command}-{args.env}-{args.preset}"
+    name = f"{command}-{args.env}-{args.preset}"
+    if getattr(args, "from_minari", None):  # a folder of its own: never the run the data was exported from
+        name += "-minari-" + "-".join(n.replace("/", "_") for n in args.from_minari)
+    run_dir = args.run_dir or Path("runs") / name
     run_dir.mkdir(parents=True, exist_ok=True)
     if not getattr(args, "coordinator", None):  # the processes of one multi-process run share it
         from experiments.lock import lock_run_dir
@@ -753,7 +762,7 @@ class Context:
 
     def agent(self, name: str, dataset_path: Path, init_from: Path | None = None, adapt: bool = False) -> Path:
         """Train (or resume, or reuse) the agents of all seeds on a dataset; returns the agent dir."""
-        from ltdt_jax.checkpoint import Checkpointer, load_agent
+        from ltdt_jax.checkpoint import Checkpointer, has_step, load_agent
         from ltdt_jax.config import to_dict
         from ltdt_jax.data import DatasetError, content_checksums, load_dataset
         from ltdt_jax.train import train
@@ -779,15 +788,22 @@ class Context:
             _, _, init_params, _, _ = load_agent(init_from / "checkpoints")
         self.log(f"training {name} ({len(self.seeds)} seeds, {train_cfg.num_steps} steps) in {agent_dir}")
         atlas = self.atlas() if model_cfg.state_encoder == "tiles" else None
-        with self.times("training"):
-            result = train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
-                           init_params=init_params, extra_meta={"agent": name}, progress=self.progress, log=self.log,
-                           tensorboard=tblog.enabled(self.args),
-                           # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
-                           parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
-        compiling = getattr(result, "compile_seconds", 0.0)  # train's first chunk calls
-        self.times.seconds["training"] -= compiling
-        self.times.seconds["compile"] += compiling
+        every = getattr(self.args, "eval_every", None)
+        # --eval-every: training in slices (each resumes exactly where the last one saved), an
+        # evaluation after each; without it one call, as before.
+        for stop in [*(range(every, train_cfg.num_steps, every) if every else ()), None]:
+            with self.times("training"):
+                result = train(model_cfg, train_cfg, dataset, agent_dir, seeds=self.seeds, atlas=atlas,
+                               init_params=init_params, extra_meta={"agent": name}, progress=self.progress,
+                               log=self.log, tensorboard=tblog.enabled(self.args), stop_at=stop,
+                               # Adaptation batches can be tiny (Messenger's is 1): lay them out as auto does.
+                               parallel="auto" if adapt and self.args.parallel == "data" else self.args.parallel)
+            compiling = getattr(result, "compile_seconds", 0.0)  # train's first chunk calls
+            self.times.seconds["training"] -= compiling
+            self.times.seconds["compile"] += compiling
+            if stop is not None and has_step(agent_dir / "checkpoints", stop):  # (else evaluated and pruned before)
+                self.evaluation(agent_dir, dataset.meta.get("task_set", "rq1"),
+                                getattr(self.args, "teacher", None) or "simulated-human", step=stop)
         write_atomic(done, time.strftime("%Y-%m-%dT%H:%M:%S"))
         return agent_dir
 
@@ -814,10 +830,11 @@ class Context:
 
     def evaluation(self, agent_dir: Path, task_set: str, teacher: str, teacher_options: Mapping | None = None,
                    eval_offset: int = EVAL_SEED_OFFSET, eval_pool: Path | None = None,
-                   env_overrides: Mapping[str, Any] | None = None) -> dict:
+                   env_overrides: Mapping[str, Any] | None = None, step: int | None = None) -> dict:
         """Per-episode results of every seed's agent with one teacher (cached by key), worded from
         the test split of ``eval_pool`` (default: --eval-pool, else the training pool);
-        ``env_overrides`` are extra environment keyword arguments (part of the key when given)."""
+        ``env_overrides`` are extra environment keyword arguments (part of the key when given);
+        ``step`` evaluates the checkpoint of that train step instead of the last (--eval-every)."""
         from ltdt_jax.checkpoint import checkpoint_reads_constant_std_as_one, load_agent
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
@@ -830,14 +847,15 @@ class Context:
         key = digest({"agent": agent_dir.name, "task_set": task_set, "teacher": teacher, "options": said_by(options),
                       "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder,
                       "pool": file_digest(eval_pool),  # the pool the teacher words its feedback from
-                      "teachers": TEACHERS_VERSION, **({"env": dict(env_overrides)} if env_overrides else {}), **fixed})
+                      "teachers": TEACHERS_VERSION, **({"env": dict(env_overrides)} if env_overrides else {}), **fixed,
+                      **({"step": step} if step is not None else {})})
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
         cached = read_checked_json(out, self.log)
         if cached is not None and not (cached.get("teacher_stats") or {}).get("failures"):
             return cached
         if cached is not None:
             self.log(f"{out} holds an evaluation with failed teacher requests; asking the teacher again")
-        model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints")
+        model_cfg, train_cfg, params, stats, meta = load_agent(agent_dir / "checkpoints", step=step)
         env_kwargs = dict(self.spec.tasks[task_set].env_kwargs, **EVAL_ENV_KWARGS.get(self.args.env, {}),
                           **(env_overrides or {}))
         seeds = [eval_offset + i for i in range(self.eval_episodes)]
@@ -860,7 +878,8 @@ class Context:
                      f"this evaluation is not kept as finished ({out.name})")
         else:
             write_checked_json(out, result)
-        tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps, tblog.enabled(self.args))
+        tblog.log_evaluation(agent_dir, result, meta["seeds"], train_cfg.num_steps if step is None else step,
+                             tblog.enabled(self.args))
         return result
 
 
