@@ -59,6 +59,7 @@ from benchmarks.train_step import (ENVS, LANG_DIM, PRESETS, block, device_stats,
                                    preset_configs, synthetic_dataset)
 from ltdt_jax import model as ltdt_model  # noqa: E402
 from ltdt_jax import train as T  # noqa: E402
+from ltdt_jax.policy import ContextBuffer, ModelPolicy  # noqa: E402
 
 SECTIONS = ("train", "loop", "sample", "infer", "eval", "e2e", "seeds", "memory", "rq1")
 
@@ -140,7 +141,9 @@ class Setup:
         self.preset, self.args, self.torch_device = preset, args, torch_device
         self.env = ENVS[preset]
         overrides = {"batch_size": args.batch_size} if args.batch_size else {}
-        self.model_cfg, self.train_cfg = preset_configs(preset, "float32", steps_per_call=args.steps, **overrides)
+        # model_overrides: only accelerator.py's arguments have it (its --dry-run shrinks the model).
+        self.model_cfg, self.train_cfg = preset_configs(preset, "float32", getattr(args, "model_overrides", None),
+                                                        steps_per_call=args.steps, **overrides)
         self.dataset, self.atlas = synthetic_dataset(preset, args.trajectories)
         self.data = T.to_device(self.dataset, self.train_cfg.return_scale)
         self.stats = device_stats(self.dataset, self.atlas)
@@ -399,9 +402,8 @@ class SyntheticEnv:
 
 def batched_rollout(policy, envs, steps: int, context_len: int, lang_dim: int, obs_text: bool) -> int:
     """``ltdt_jax.evaluate.evaluate``'s loop without the registry, the teacher and the metrics:
-    its K-step context buffer and one policy call per step for all environments."""
-    from ltdt_jax.evaluate import ContextBuffer
-
+    its K-step context buffer and one policy call per step for all environments (``envs`` holds
+    the policy's agents one after another, E each, as the evaluator's slots)."""
     B, D = len(envs), lang_dim
     resets = [env.reset(seed=i) for i, env in enumerate(envs)]
     obs, infos = [o for o, _ in resets], [i for _, i in resets]
@@ -411,7 +413,7 @@ def batched_rollout(policy, envs, steps: int, context_len: int, lang_dim: int, o
     for t in range(steps):
         buffer.push(np.stack([np.asarray(o) for o in obs]), np.full(B, 1.5, np.float32), lang, t,
                     text if obs_text else None)
-        actions = np.asarray(policy(buffer.context(task), infos)).reshape(B, A)
+        actions = np.asarray(policy(buffer.context(task, policy.num_agents), infos)).reshape(B, A)
         buffer.record_actions(actions)
         for b, env in enumerate(envs):
             obs[b], _, _, _, infos[b] = env.step(actions[b] if A > 1 else int(actions[b, 0]))
@@ -423,8 +425,6 @@ def stacked(params):
 
 
 def section_eval(s: Setup, table: Table):
-    from ltdt_jax.evaluate import ModelPolicy
-
     s.reset_torch()
     E, L, cfg = s.args.eval_episodes, s.args.eval_steps, s.model_cfg
     policy = ModelPolicy(cfg, stacked(s.params), {k: np.asarray(v) for k, v in s.stats.items()})
@@ -450,7 +450,7 @@ def section_eval(s: Setup, table: Table):
 def section_e2e(s: Setup, table: Table):
     from envs.registry import get_spec
     from ltdt_jax.embedding import SentenceEncoder
-    from ltdt_jax.evaluate import ModelPolicy, evaluate
+    from ltdt_jax.evaluate import evaluate
     from ltdt_jax.teachers import make_teacher
 
     s.reset_torch()

@@ -73,10 +73,11 @@ ENVS = {
 }
 
 
-def preset_configs(preset: str, compute_dtype: str = "float32", **train_overrides):
-    """(model_cfg, train_cfg) of a paper preset for its environment's shapes."""
+def preset_configs(preset: str, compute_dtype: str = "float32", model_overrides=None, **train_overrides):
+    """(model_cfg, train_cfg) of a paper preset for its environment's shapes; ``model_overrides``
+    change the network (``accelerator.py --dry-run`` shrinks it)."""
     env = ENVS[preset]
-    model_overrides = {"compute_dtype": compute_dtype}
+    model_overrides = {**(model_overrides or {}), "compute_dtype": compute_dtype}
     if env.obs_text:
         model_overrides["obs_text"] = True
     return make_configs(preset, state_shape=env.state_shape, action_heads=env.action_heads, lang_dim=LANG_DIM,
@@ -149,9 +150,26 @@ def _cpu_flags() -> set[str]:
     return set()
 
 
-# fp32 peak of the GPUs a benchmark may meet (vector units, not tensor cores: the fp32 figure
-# XLA's fp32 matrix products are held to; TF32 tensor cores are far higher).
-GPU_FP32_PEAK = {"H100": 67e12, "H200": 67e12, "A100": 19.5e12, "A6000": 38.7e12, "L4": 30.3e12}
+# Dense peak FLOP/s of the GPUs a benchmark may meet, from NVIDIA's datasheets (the sparsity
+# figures halved): fp32 on the vector units, TF32 and bf16 on the tensor cores. Keys are matched
+# as substrings of the device name (JAX's device_kind, e.g. "NVIDIA H100 80GB HBM3" for the SXM
+# part), so the more specific names come first.
+GPU_PEAKS = {
+    "H100 PCIe": {"fp32": 51e12, "tf32": 378e12, "bf16": 756e12},
+    "H100 NVL": {"fp32": 60e12, "tf32": 417.5e12, "bf16": 835.5e12},
+    "H100": {"fp32": 67e12, "tf32": 494.5e12, "bf16": 989.5e12},  # SXM
+    "H200 NVL": {"fp32": 60e12, "tf32": 417.5e12, "bf16": 835.5e12},
+    "H200": {"fp32": 67e12, "tf32": 494.5e12, "bf16": 989.5e12},  # SXM
+    "A100": {"fp32": 19.5e12, "tf32": 156e12, "bf16": 312e12},  # SXM and PCIe alike
+    "A6000": {"fp32": 38.7e12, "tf32": 77.4e12, "bf16": 154.8e12},  # RTX A6000, the paper's GPU
+    "L4": {"fp32": 30.3e12, "tf32": 60e12, "bf16": 121e12},
+}
+
+
+def gpu_peaks(device_name: str) -> tuple[str, dict[str, float]] | tuple[None, None]:
+    """(table key, {"fp32", "tf32", "bf16": FLOP/s}) of a GPU by its name, or (None, None)."""
+    key = next((k for k in GPU_PEAKS if k in device_name), None)
+    return (key, GPU_PEAKS[key]) if key else (None, None)
 
 
 def machine_peak(fma_units: int | None = None) -> dict:
@@ -195,8 +213,8 @@ def machine_peak(fma_units: int | None = None) -> dict:
     out["jax_device"] = f"{dev.platform}:{getattr(dev, 'device_kind', '')}"
     if dev.platform == "gpu":
         kind = getattr(dev, "device_kind", "")
-        peak = next((v for k, v in GPU_FP32_PEAK.items() if k in kind), None)
-        out.update(gpu=kind, gpu_fp32_peak=peak)
+        _, peaks = gpu_peaks(kind)
+        out.update(gpu=kind, gpu_fp32_peak=peaks and peaks["fp32"])
     return out
 
 
