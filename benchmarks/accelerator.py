@@ -42,6 +42,7 @@ import dataclasses
 import datetime
 import functools
 import gc
+import importlib.metadata
 import json
 import os
 import platform
@@ -73,6 +74,7 @@ SEED_MODES = ("vmap", "sequence")
 CAPACITY_PRESET = "homegrid"
 RQ1_SETTINGS, RQ1_STEPS = 5, 30_000  # experiments/common.py RQ1_SETTINGS; the paper presets' num_steps
 OUTPUT_FILES = ("accelerator.json", "accelerator.md")
+PACKAGES = ("jaxlib", "flax", "optax", "orbax-checkpoint", "numpy")  # their versions go into the report
 
 # The paper's training times (Appendix, training setup; each on one Nvidia RTX A6000), quoted.
 # HomeGrid and ALFWorld state RQ1's; Messenger and MetaWorld only the pre-training on seen tasks.
@@ -247,7 +249,8 @@ def markdown(data: dict) -> str:
              + (f" (failed: {', '.join(data['failed'])})" if data["failed"] else "")
              + (f" (skipped for time: {', '.join(sorted(set(data['skipped'])))})" if data["skipped"] else ""), ""]
     if d:
-        lines += [f"- device: {d['name']} ({d['backend']}); {d['jax']}; {d['torch']}; Python {d['python']}",
+        lines += [f"- device: {d['name']} ({d['backend']}); {d['jax']}; {d['torch']}; Python {d['python']}; "
+                  + ", ".join(f"{k} {v}" for k, v in d["packages"].items()),
                   f"- peaks (FLOP/s, {d['peak_source']}): " + ", ".join(f"{k} {v / 1e12:.3g} T" for k, v in d["peaks"].items()),
                   f"- measured matrix product ({d['matmul_size']}^3, JAX): " + ", ".join(
                       f"{k} {v / 1e12:.3g} TFLOP/s" for k, v in d["matmul_flop_per_s"].items())
@@ -267,7 +270,7 @@ def markdown(data: dict) -> str:
         "policy": ("Batched policy (model side of evaluation)", ["preset", "seeds x episodes", "steps", "jax env-steps/s",
                                                                  "torch env-steps/s (one episode at a time)", "ratio",
                                                                  "compile s"]),
-        "capacity": (f"Most seeds of the paper-size {CAPACITY_PRESET} model in one jit", [
+        "capacity": (f"Most seeds of the {'' if data['dry_run'] else 'paper-size '}{CAPACITY_PRESET} model in one jit", [
             "seeds", "result", "seed-steps/s", "temp GiB (XLA)", "arguments GiB (XLA)", "device peak GiB"]),
     }
     for part, (heading, columns) in sections.items():
@@ -375,6 +378,7 @@ def devices_part(b: Bench) -> dict:
         "jax": f"jax {jax.__version__}", "torch": f"torch {torch.__version__} on {b.torch_device}"
         + (f" ({torch.cuda.get_device_name(0)})" if b.torch_device == "cuda" else ""),
         "python": platform.python_version(), "peaks": peaks, "peak_source": source,
+        "packages": {name: importlib.metadata.version(name) for name in PACKAGES},
         "memory_bytes_limit": (stats or {}).get("bytes_limit"),
         "jax_matmul_precision": str(jax.config.jax_default_matmul_precision or "default"),
         "torch_tf32": bool(torch.backends.cuda.matmul.allow_tf32), "torch_threads": torch.get_num_threads(),
