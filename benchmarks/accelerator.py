@@ -378,7 +378,7 @@ def devices_part(b: Bench) -> dict:
         "jax": f"jax {jax.__version__}", "torch": f"torch {torch.__version__} on {b.torch_device}"
         + (f" ({torch.cuda.get_device_name(0)})" if b.torch_device == "cuda" else ""),
         "python": platform.python_version(), "peaks": peaks, "peak_source": source,
-        "packages": {name: importlib.metadata.version(name) for name in PACKAGES},
+        "packages": {pkg: importlib.metadata.version(pkg) for pkg in PACKAGES},
         "memory_bytes_limit": (stats or {}).get("bytes_limit"),
         "jax_matmul_precision": str(jax.config.jax_default_matmul_precision or "default"),
         "torch_tf32": bool(torch.backends.cuda.matmul.allow_tf32), "torch_threads": torch.get_num_threads(),
