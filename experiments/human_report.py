@@ -7,6 +7,11 @@ return; how people spoke (words per sentence, share of silent steps); and the se
 typed by step kind. A sentence at step t follows the agent's action at step t - 1, so its kind
 comes from that action: "first step" (t = 0, guidance before any action), "on track" (the
 agent did what the expert would have done) or "after a mistake" (it did not).
+
+Whatever was typed is reported as text: control characters and line separators are written as
+``\\uXXXX`` and Markdown's special characters are backslash-escaped (``experiments.plain_text``), so
+neither ``report.md`` nor the terminal interprets a sentence (no image is fetched, no escape
+sequence reaches the terminal). A recording's lines end at "\\n" alone: a sentence may hold U+2028.
 """
 from __future__ import annotations
 
@@ -18,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from experiments.common import UsageError, main_guard
+from experiments.plain_text import markdown
 
 REQUIRED = ("env", "checkpoint", "agent", "seed", "step", "sentence", "action", "expert_action", "reward", "success")
 KINDS = ("first step", "on track", "after a mistake", "expert unknown")
@@ -45,7 +51,11 @@ def read_episodes(folder: Path) -> list[list[dict]]:
     episodes = []
     for path in files:
         lines = []
-        for number, raw in enumerate(path.read_text(encoding="utf-8").splitlines(), start=1):
+        # Split at "\n" only, as EpisodeRecorder writes: splitlines() would also split inside a
+        # sentence at U+2028, U+2029 or U+0085, which JSON leaves as typed.
+        for number, raw in enumerate(path.read_text(encoding="utf-8").split("\n"), start=1):
+            if not raw:  # after the last line's "\n"
+                continue
             try:
                 line = json.loads(raw)
             except json.JSONDecodeError as err:
@@ -83,7 +93,7 @@ def report(episodes: list[list[dict]]) -> str:
         success = np.mean([any(line["success"] for line in run) for run in runs])
         mean_return = np.mean([sum(line["reward"] for line in run) for run in runs])
         finished = sum(bool(run[-1].get("done")) for run in runs)
-        out.append(f"| {_cell(name)} | {index} | `{_cell(checkpoint)}` | {len(runs)} | {finished} | "
+        out.append(f"| {markdown(name)} | {markdown(index)} | {markdown(checkpoint)} | {len(runs)} | {finished} | "
                    f"{success:.2f} | {mean_return:.3f} |")
     out.append("")
     out.append("(An episode the person stopped or closed counts as not finished; it is a success only if "
@@ -92,10 +102,12 @@ def report(episodes: list[list[dict]]) -> str:
     sentences = [line["sentence"].strip() for lines in episodes for line in lines]
     spoken = [s for s in sentences if s]
     words = np.mean([len(s.split()) for s in spoken]) if spoken else float("nan")
+    hinted = sum(bool(line.get("hints")) for lines in episodes for line in lines)  # older recordings have none
     out += ["", "## How people spoke", "",
             f"- mean words per sentence (silent steps left out): {words:.2f}",
             f"- silent steps: {len(sentences) - len(spoken)} of {len(sentences)} "
             f"({(len(sentences) - len(spoken)) / len(sentences):.0%})",
+            f"- steps taught after asking for the expert's hint: {hinted} of {len(sentences)}",
             "", "## Sentences by step kind", "",
             "| step kind | steps | silent | sentences typed (count) |", "|---|---|---|---|"]
     by_kind = collections.defaultdict(list)
@@ -107,16 +119,11 @@ def report(episodes: list[list[dict]]) -> str:
         if not typed:
             continue
         counts = collections.Counter(s for s in typed if s).most_common()
-        shown = "; ".join(f'"{_cell(s)}" ({n})' for s, n in counts[:SHOWN_SENTENCES]) or "(none)"
+        shown = "; ".join(f'"{markdown(s)}" ({n})' for s, n in counts[:SHOWN_SENTENCES]) or "(none)"
         if len(counts) > SHOWN_SENTENCES:
             shown += f"; and {len(counts) - SHOWN_SENTENCES} more"
         out.append(f"| {kind} | {len(typed)} | {typed.count('')} | {shown} |")
     return "\n".join(out) + "\n"
-
-
-def _cell(text) -> str:
-    """Text that keeps a Markdown table cell whole."""
-    return str(text).replace("|", "\\|").replace("\n", " ")
 
 
 def run(argv=None) -> str:

@@ -90,12 +90,35 @@ def wait_for_text(driver, css: str, text: str, timeout: float = 300.0) -> str:
 
 
 def fill(driver, elem_id: str, text: str) -> None:
-    """Type ``text`` into the gradio textbox ``elem_id`` (replacing what it holds)."""
+    """Type ``text`` into the gradio textbox ``elem_id`` (replacing what it holds). Text that
+    chromedriver cannot type (control characters, line separators, emoji beyond the Basic
+    Multilingual Plane) is set through the input event a paste sends."""
     from selenium.webdriver.common.by import By
 
     box = driver.find_element(By.CSS_SELECTOR, f"#{elem_id} textarea, #{elem_id} input")
     box.clear()
-    box.send_keys(text)
+    if text.isprintable() and all(ord(c) <= 0xFFFF for c in text):
+        box.send_keys(text)
+    else:
+        driver.execute_script("arguments[0].value = arguments[1];"
+                              "arguments[0].dispatchEvent(new Event('input', {bubbles: true}));", box, text)
+
+
+def pick(driver, elem_id: str, option: str, timeout: float = 30.0) -> None:
+    """Choose ``option`` in the gradio dropdown ``elem_id``, as a person does: open it, click the option."""
+    from selenium.common.exceptions import WebDriverException
+    from selenium.webdriver.common.by import By
+
+    deadline = time.monotonic() + timeout
+    while True:
+        try:  # the list is filled when the page has loaded; until then a spinner covers it
+            driver.find_element(By.CSS_SELECTOR, f"#{elem_id} input").click()
+            driver.find_element(By.CSS_SELECTOR, f'#{elem_id} li[role=option][aria-label="{option}"]').click()
+            return
+        except WebDriverException:
+            if time.monotonic() > deadline:
+                raise
+            time.sleep(0.2)
 
 
 def click(driver, elem_id: str) -> None:
@@ -107,8 +130,8 @@ def click(driver, elem_id: str) -> None:
 def start_and_step(driver, url: str, checkpoint: str, sentences) -> None:
     """Load the page, start an episode of ``checkpoint`` and feed ``sentences`` one step each."""
     driver.get(url)
-    wait_for_text(driver, "#status", "Choose an agent")
-    fill(driver, "checkpoint", checkpoint)
+    wait_for_text(driver, "#status", "Pick an agent")
+    fill(driver, "checkpoint", checkpoint)  # typed: the screenshot's agent need not be under runs/
     click(driver, "start")
     wait_for_text(driver, "#status", "Teaching agent")
     for t, sentence in enumerate(sentences, start=1):

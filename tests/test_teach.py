@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import teach
+from experiments import teach, teaching_session
 from experiments.common import UsageError
 
 
@@ -137,7 +137,7 @@ def test_the_session_records_each_step_on_disk_before_step_returns(toy_agent, tm
     synced = []
     real_fsync = os.fsync
     monkeypatch.setattr(os, "fsync", lambda fd: (synced.append(fd), real_fsync(fd)))
-    session = teach.TeachingSession(args_for(toy_agent, "--record-dir", str(tmp_path / "rec")))
+    session = teaching_session.TeachingSession(args_for(toy_agent, "--record-dir", str(tmp_path / "rec")))
     view = session.start(7)
     assert view.t == 0 and view.last_action is None and not list((tmp_path / "rec").glob("*"))  # nothing yet
     sentences = ["Go down.", "", "Wrong way, go right."]
@@ -171,7 +171,7 @@ def test_the_terminal_and_a_direct_session_step_the_same(toy_agent):
     """The terminal loop is the session: the same sentences give the same actions and probabilities."""
     sentences = ["Head down.", "", "Go right."]
     record, _ = session(toy_agent, "".join(s + "\n" for s in sentences) + ":q\n")
-    direct = teach.TeachingSession(args_for(toy_agent, "--seed", "7"))
+    direct = teaching_session.TeachingSession(args_for(toy_agent, "--seed", "7"))
     direct.start(7)
     for mine, sentence in zip(record["steps"], sentences):
         if direct.done:
@@ -183,7 +183,7 @@ def test_the_terminal_and_a_direct_session_step_the_same(toy_agent):
 
 
 def test_a_finished_episode_takes_no_more_steps(toy_agent):
-    session_ = teach.TeachingSession(args_for(toy_agent, "--max-steps", "2"))
+    session_ = teaching_session.TeachingSession(args_for(toy_agent, "--max-steps", "2"))
     session_.start(7)
     session_.step("")
     session_.step("")
@@ -198,7 +198,7 @@ def test_a_terminal_recording_reads_back_in_the_human_report(toy_agent, tmp_path
     record, text = session(toy_agent, "Go down.\n\n:q\n", "--record-dir", str(tmp_path))
     assert f"Recorded in {record['recording']}" in text
     report = human_report.run([str(tmp_path)])
-    assert "| toy-pool_hf | 0 |" in report and "silent steps: 1 of 2 (50%)" in report
+    assert "| toy-pool\\_hf | 0 |" in report and "silent steps: 1 of 2 (50%)" in report
     assert '"Go down." (1)' in report
 
 
@@ -227,13 +227,104 @@ def test_a_messenger_session_shows_its_grid_as_a_picture():
 
     env = SPEC.make_env(**dict(SPEC.tasks["rq1"].env_kwargs, **EVAL_ENV_KWARGS.get("messenger", {})))
     obs, info = env.reset(seed=teach.EVAL_SEED_OFFSET)
-    assert np.array_equal(teach._image(env, obs), env.render_rgb())
-    live = teach.TeachingSession.__new__(teach.TeachingSession)  # skip loading an agent
+    assert np.array_equal(teaching_session._image(env, obs), env.render_rgb())
+    live = teaching_session.TeachingSession.__new__(teaching_session.TeachingSession)  # skip loading an agent
     live.env, live.obs, live.info, live.steps, live.max_steps = env, obs, info, [], 50
     live.last_action, live.last_top, live.reward, live.episode_return = None, [], 0.0, 0.0
-    live.success, live.ended = False, False
+    live.success, live.ended, live.stopped = False, False, False
     view = live.observe()
     assert view.image is not None and view.image.shape == (HEIGHT, WIDTH, 3) and view.image.dtype == np.uint8
     assert view.picture == env.render_text()
     live.obs, _, _, _, live.info = env.step(4)
     assert np.array_equal(live.observe().image, env.render_rgb())
+
+
+def test_an_unusable_recording_folder_is_refused_before_any_work(toy_agent, tmp_path, monkeypatch, capsys):
+    a_file = tmp_path / "a-file"
+    a_file.write_text("not a folder")
+    loaded = []
+    monkeypatch.setattr(teaching_session, "load_agent", lambda *a: loaded.append(a))  # must not be reached
+    for record_dir, reason in ((a_file, "it is a file, not a folder"), (a_file / "sub", "Not a directory")):
+        with pytest.raises(SystemExit) as exit_:
+            teach.main(["--env", "toy", "--checkpoint", str(toy_agent), "--record-dir", str(record_dir)])
+        err = capsys.readouterr().err
+        assert exit_.value.code == 2 and err == (f"error: --record-dir {record_dir} cannot hold recordings ({reason}); "
+                                                 "pass a folder you can write to\n")
+    assert not loaded
+
+
+def test_a_start_that_cannot_record_leaves_the_episode_in_progress(toy_agent, tmp_path):
+    record_dir = tmp_path / "rec"
+    session = teaching_session.TeachingSession(args_for(toy_agent, "--record-dir", str(record_dir)))
+    session.start(7)
+    session.step("Go down.")
+    (path,) = record_dir.glob("*.jsonl")
+    path.rename(tmp_path / "kept.jsonl")
+    record_dir.rmdir()
+    record_dir.write_text("now a file")  # the folder is gone: a new episode could not be saved
+    with pytest.raises(teaching_session.UnusableRecordFolder, match="it is a file"):
+        session.start(8)
+    assert session.seed == 7 and len(session.steps) == 1 and not session.done  # the episode goes on
+    session.close()
+
+
+def test_a_failed_write_stops_the_episode_and_keeps_what_was_saved(toy_agent, tmp_path, monkeypatch):
+    import errno
+    import json
+    import os
+
+    session = teaching_session.TeachingSession(args_for(toy_agent, "--record-dir", str(tmp_path)))
+    session.start(7)
+    session.step("Go down.")
+    real_fsync = os.fsync
+
+    def full_disk(fd):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(os, "fsync", full_disk)
+    with pytest.raises(teaching_session.RecordingFailed) as err:
+        session.step("Left.")
+    monkeypatch.setattr(os, "fsync", real_fsync)
+    (path,) = tmp_path.glob("*.jsonl")
+    assert str(err.value) == (f"could not write step 1 to the recording {path} (No space left on device); the "
+                              "episode was stopped with its 1 earlier step(s) saved there: make room or choose "
+                              "another recording folder, then start a new episode")
+    assert session.done and session.observe().stopped and session.recorder is None
+    with pytest.raises(RuntimeError, match="the episode is over"):
+        session.step("Up.")  # the agent acts no more
+    assert json.loads(path.read_text().split("\n")[0])["sentence"] == "Go down."
+    session.close()
+
+
+def test_expert_hints_are_recorded_with_the_step_they_preceded(toy_agent, tmp_path):
+    import json
+
+    _, text = session(toy_agent, ":expert\nGo down.\n\n:q\n", "--record-dir", str(tmp_path))
+    (path,) = tmp_path.glob("*.jsonl")
+    lines = [json.loads(x) for x in path.read_text().split("\n") if x]
+    assert lines[0]["hints"] and lines[0]["hints"][0].startswith("The expert's next action:")
+    assert lines[0]["hints"][0] in text and lines[1]["hints"] == []
+
+
+def test_the_toy_world_shows_its_hidden_goal_once_the_episode_is_over(toy_agent):
+    live = teaching_session.TeachingSession(args_for(toy_agent))
+    live.start(7)
+    assert "G" not in live.observe().picture
+    live.step("")
+    live.stop()
+    view = live.observe()
+    goal_row, goal_col = (int(x) for x in live.env.goal)
+    rows = view.picture.split("\n")
+    assert view.done and view.stopped and rows[goal_row].split(" ")[goal_col] in ("G", "A")
+    assert rows[-1] in ("(G: the hidden goal, shown now that the episode is over)", "(A is on the hidden goal)")
+    live.close()
+
+
+def test_agents_under_runs_are_found(toy_agent, tmp_path):
+    import shutil
+
+    shutil.copytree(toy_agent, tmp_path / "rq1-toy-smoke" / "agents" / "toy-pool_hf-abc")
+    (tmp_path / "rq1-toy-smoke" / "agents" / "half-made").mkdir()  # no checkpoint: not listed
+    (tmp_path / "teach-recordings").mkdir()
+    assert teaching_session.find_agents(tmp_path) == [tmp_path / "rq1-toy-smoke" / "agents" / "toy-pool_hf-abc"]
+    assert teaching_session.find_agents(tmp_path / "absent") == []
