@@ -4,7 +4,7 @@ apt-get install chromium chromium-driver).
     python -m experiments.screenshot_teach --env toy --checkpoint DIR --out docs/teach-toy.png
 
 Serves the page on 127.0.0.1 (a free port), loads the agent, feeds ``--sentences`` one step
-each, and saves a PNG of the page. ``headless_chromium`` is the browser the page's test drives.
+each, and saves a PNG of the whole page. ``headless_chromium`` is the browser the page's test drives.
 """
 from __future__ import annotations
 
@@ -16,7 +16,9 @@ import tempfile
 import time
 from pathlib import Path
 
+from experiments import teach
 from experiments.common import UsageError, main_guard
+from experiments.teach_web import build_page
 
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                   "--disable-background-networking", "--disable-component-update", "--disable-sync")
@@ -62,8 +64,6 @@ def free_port() -> int:
 @contextlib.contextmanager
 def served_page(args):
     """The page of ``args`` (parsed by ``experiments.teach.parse``) served in this process: its URL."""
-    from experiments.teach_web import build_page
-
     page = build_page(args)
     page.launch(server_name="127.0.0.1", server_port=args.port, prevent_thread_lock=True, quiet=True)
     try:
@@ -127,6 +127,16 @@ def click(driver, elem_id: str) -> None:
     driver.find_element(By.ID, elem_id).click()
 
 
+def fit_window_to_page(driver, width: int = 1200) -> None:
+    """Make the window as tall as the page, so that a screenshot holds all of it."""
+    for _ in range(5):  # the page reflows at each new size
+        height = driver.execute_script("return document.documentElement.scrollHeight")
+        if driver.execute_script("return window.innerHeight") >= height:
+            return
+        driver.set_window_size(width, height + 140)  # the window's frame around the page
+        time.sleep(0.3)
+
+
 def start_and_step(driver, url: str, checkpoint: str, sentences) -> None:
     """Load the page, start an episode of ``checkpoint`` and feed ``sentences`` one step each."""
     driver.get(url)
@@ -141,14 +151,13 @@ def start_and_step(driver, url: str, checkpoint: str, sentences) -> None:
 
 
 def run(argv=None) -> Path:
-    from experiments import teach
-
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", required=True)
     p.add_argument("--checkpoint", type=Path, required=True)
     p.add_argument("--seed", type=int, default=teach.EVAL_SEED_OFFSET)
     p.add_argument("--sentences", nargs="*", default=["Head for the goal.", "Good, keep going."],
                    help="one sentence per step before the screenshot")
+    p.add_argument("--runs", type=Path, default=Path("runs"), help="the folder whose agents the page lists")
     p.add_argument("--out", type=Path, required=True, help="the PNG to write")
     ours = p.parse_args(argv)
     missing = browser_missing()
@@ -156,10 +165,12 @@ def run(argv=None) -> Path:
         raise UsageError(f"cannot take a screenshot: {missing}")
     with tempfile.TemporaryDirectory(prefix="ltdt-screenshot-rec-") as record_dir:
         args = teach.parse(["--web", "--env", ours.env, "--checkpoint", str(ours.checkpoint), "--seed",
-                            str(ours.seed), "--record-dir", record_dir, "--port", str(free_port())])
+                            str(ours.seed), "--record-dir", record_dir, "--runs", str(ours.runs),
+                            "--port", str(free_port())])
         with served_page(args) as url, headless_chromium() as driver:
             start_and_step(driver, url, str(ours.checkpoint), ours.sentences)
             time.sleep(0.5)  # let the picture finish drawing
+            fit_window_to_page(driver)
             ours.out.parent.mkdir(parents=True, exist_ok=True)
             driver.save_screenshot(str(ours.out))
     print(f"wrote {ours.out} ({ours.out.stat().st_size // 1024} KiB)")

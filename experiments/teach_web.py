@@ -23,13 +23,14 @@ from pathlib import Path
 
 from experiments import plain_text
 from experiments.common import UsageError, expected_errors, one_line
-from experiments.teaching_session import (AGENT_LAYOUT, NoSuchAgent, NotAnAgent, RecordingFailed, TeachingSession,
-                                          UnusableRecordFolder, View, WrongEnvironment, find_agents, find_checkpoint)
+from experiments.teaching_session import (AGENT_LAYOUT, NoSuchAgent, NotAnAgent, TeachingSession, UnusableRecordFolder,
+                                          View, WrongEnvironment, find_agents, find_checkpoint)
 
 os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # the page never calls out
 
 READY = "Pick an agent (or type its folder) and press Start."
 NO_SESSION = "No episode is running: pick an agent and press Start."
+WORLD_STYLE = 'style="margin:0; padding:0.6em; background:#f4f4f5; overflow:auto"'
 
 
 def is_loopback(host: str) -> bool:
@@ -83,8 +84,8 @@ def build_page(base: argparse.Namespace):
         """The page's picture, world, agent panel and transcript for ``view``; the sentence box and
         the last expert hint emptied."""
         return (gr.update(value=view.image, visible=view.image is not None),
-                f'<pre style="margin:0">{html.escape(view.picture)}</pre>', _choice_html(view),
-                "", "", _transcript_html(session.steps))
+                f"<pre {WORLD_STYLE}>{html.escape(view.picture)}</pre>", _choice_html(view), "", "",
+                _transcript_html(session.steps))
 
     def unchanged(session):
         """A failed action's outputs: the episode as it stands, or an empty page without one."""
@@ -119,7 +120,8 @@ def build_page(base: argparse.Namespace):
         if old is not None and old is not session:
             old.close()
         where = f" Each step is saved in {session.recorder.path}." if session.recorder else ""
-        status = f"Teaching agent {agent} ({session.agent_name}) on {session.args.env}, episode seed {session.seed}.{where}"
+        status = (f"Teaching agent {agent} ({session.agent_name}) on {session.args.env}, "
+                  f"episode seed {session.seed}.{where}")
         return (session, _message(status), *show(view, session))
 
     def step(sentence, session):
@@ -129,7 +131,7 @@ def build_page(base: argparse.Namespace):
             return (session, _message("The episode is over; press Start for a new one."), *unchanged(session))
         try:
             said = session.step(sentence or "")["text"]
-        except RecordingFailed as err:
+        except expected_errors() as err:  # RecordingFailed among them: the episode was stopped
             return (session, _message(one_line(err), error=True), *unchanged(session))
         view = session.observe()
         said = f'you said "{said}"' if said else "silence"
@@ -174,13 +176,14 @@ def build_page(base: argparse.Namespace):
         with gr.Row():
             image = gr.Image(label="What the agent sees", visible=False, elem_id="picture", interactive=False)
             world = gr.HTML(elem_id="world")
-        choice = gr.HTML(elem_id="choice")
         sentence = gr.Textbox(label="Your sentence for this step", elem_id="sentence", lines=1)
         with gr.Row():
             step_button = gr.Button("Step", variant="primary", elem_id="step")
             hint_button = gr.Button("Expert hint", elem_id="hint")
         hint_text = gr.HTML(elem_id="hint-text")
-        transcript = gr.HTML(elem_id="transcript")
+        with gr.Row():
+            choice = gr.HTML(elem_id="choice")
+            transcript = gr.HTML(elem_id="transcript")
 
         outputs = [session, status, image, world, choice, sentence, hint_text, transcript]
         # Copied in the browser, at once: a Start pressed right after picking sends the agent picked.
@@ -228,8 +231,8 @@ def _transcript_html(steps: list[dict]) -> str:
         f"<tr><td>{s['t']}</td><td>{e(s['text']) if s['text'] else '<em>(silence)</em>'}</td>"
         f"<td>{e(s['action_text'])}</td><td>{s['reward']:g}</td><td>{'yes' if s['hints'] else ''}</td></tr>"
         for s in steps)
-    return ("<p><strong>Transcript</strong></p><table><tr><th>step</th><th>you said</th><th>the agent did</th>"
-            f"<th>reward</th><th>expert hint shown</th></tr>{rows}</table>")
+    return ("<p><strong>Transcript</strong></p><table><tr><th>step</th><th>you said</th><th>agent did</th>"
+            f"<th>reward</th><th>hint seen</th></tr>{rows}</table>")
 
 
 def host_warning(args: argparse.Namespace) -> str | None:

@@ -415,7 +415,8 @@ def _toy_with_goal(env) -> str:
     agent, goal = tuple(int(x) for x in env.agent), tuple(int(x) for x in env.goal)
     rows = [" ".join("A" if (r, c) == agent else "G" if (r, c) == goal else "." for c in range(env.size))
             for r in range(env.size)]
-    legend = "(A is on the hidden goal)" if agent == goal else "(G: the hidden goal, shown now that the episode is over)"
+    legend = ("(A is on the hidden goal)" if agent == goal
+              else "(G: the hidden goal, shown now that the episode is over)")
     return "\n".join(rows + [legend])
 
 

@@ -52,6 +52,13 @@ def test_multi_head_actions_compare_whole_rows_and_unknown_experts_have_their_ki
     assert '| expert unknown | 1 | 0 | "Hm." (1) |' in text
 
 
+def test_steps_taught_after_an_expert_hint_are_counted(tmp_path):
+    write(tmp_path, "x.jsonl", [dict(line(0, "Down.", 1, 1), hints=["The expert's next action: down."]),
+                                dict(line(1, "", 1, 1), hints=[]), line(2, "", 1, 1)])  # the last: an older recording
+    assert "- steps taught after asking for the expert's hint: 1 of 3" in human_report.report(
+        human_report.read_episodes(tmp_path))
+
+
 def test_a_pipe_in_a_sentence_keeps_the_table_whole(tmp_path):
     write(tmp_path, "x.jsonl", [line(0, "left | right", 0, 0)])
     assert '"left \\| right" (1)' in human_report.report(human_report.read_episodes(tmp_path))

@@ -85,7 +85,8 @@ def test_a_stranger_picks_an_agent_teaches_an_episode_and_recovers_from_a_wrong_
             f"folder of a trained agent ({LAYOUT}).")
 
         pick(driver, "agents", str(runs))
-        assert driver.find_element(By.CSS_SELECTOR, "#checkpoint textarea, #checkpoint input").get_attribute("value") == str(runs)
+        box = driver.find_element(By.CSS_SELECTOR, "#checkpoint textarea, #checkpoint input")
+        assert box.get_attribute("value") == str(runs)  # picking fills the box
         click(driver, "start")
         status = wait_for_text(driver, STATUS, "Teaching agent")
         match = re.fullmatch(r"Teaching agent 0 \(toy-pool_hf\) on toy, episode seed 7\. Each step is saved in "
@@ -121,7 +122,7 @@ def test_a_stranger_picks_an_agent_teaches_an_episode_and_recovers_from_a_wrong_
         # the transcript: one row per step, what was said (as typed), what the agent did, its reward
         rows = [[cell.text for cell in row.find_elements(By.CSS_SELECTOR, "td, th")]
                 for row in driver.find_elements(By.CSS_SELECTOR, "#transcript tr")]
-        assert rows[0] == ["step", "you said", "the agent did", "reward", "expert hint shown"]
+        assert rows[0] == ["step", "you said", "agent did", "reward", "hint seen"]
         assert rows[1:] == [[str(x["step"]), printable(x["sentence"]) or "(silence)", x["action_text"],
                              f"{x['reward']:g}", "yes" if x["hints"] else ""] for x in lines]
         assert f'{sentences[0]}' in text(driver, TRANSCRIPT)  # markup shown as the characters typed
