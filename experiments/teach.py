@@ -43,7 +43,8 @@ DEFAULT_WEB_RECORD_DIR = Path("runs/teach-recordings")
 
 def parse(argv=None):
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("--env", default=None, help=f"environment, one of: {', '.join(KNOWN_ENVS)} (required without --web)")
+    p.add_argument("--env", default=None, help=f"environment, one of: {', '.join(KNOWN_ENVS)} (required without --web; "
+                   "with it, the page teaches only this environment's agents)")
     p.add_argument("--checkpoint", type=Path, default=None,
                    help="a trained agent: its directory (runs/<command>/agents/<name>) or its checkpoints/ folder "
                         "(required without --web; with it, the page's first choice)")

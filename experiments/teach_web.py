@@ -30,6 +30,7 @@ os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # the page never cal
 
 READY = "Pick an agent (or type its folder) and press Start."
 NO_SESSION = "No episode is running: pick an agent and press Start."
+NO_AGENTS = "None yet: train one (python -m experiments.rq1), or type an agent's folder beside."
 WORLD_STYLE = 'style="margin:0; padding:0.6em; background:#f4f4f5; overflow:auto"'
 
 
@@ -155,15 +156,16 @@ def build_page(base: argparse.Namespace):
 
     def refresh_agents(checkpoint):
         choices = agent_choices(base.runs)
-        value = checkpoint if checkpoint in choices else None
-        return gr.update(choices=choices, value=value)
+        return gr.update(choices=choices, value=checkpoint if checkpoint in choices else None,
+                         info=None if choices else NO_AGENTS)
 
     with gr.Blocks(title="Teach an LTDT agent") as page:
         gr.Markdown("## Teach an agent\nType one sentence of feedback per step; an empty box is silence.")
         session = gr.State(None)
         with gr.Row():
-            agents = gr.Dropdown(agent_choices(base.runs), value=None, label=f"Agents found under {base.runs}",
-                                 elem_id="agents", scale=3)
+            choices = agent_choices(base.runs)
+            agents = gr.Dropdown(choices, value=None, label=f"Agents found under {base.runs}",
+                                 info=None if choices else NO_AGENTS, elem_id="agents", scale=3)
             checkpoint = gr.Textbox(value=str(base.checkpoint or ""), label="Agent folder (picked, or typed)",
                                     elem_id="checkpoint", scale=3)
         with gr.Row():
