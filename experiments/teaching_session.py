@@ -21,6 +21,7 @@ their message is the command line's.
 """
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import datetime
 import functools
@@ -135,9 +136,11 @@ def check_record_dir(path: Path) -> None:
             f.write("ok\n")
             f.flush()
             os.fsync(f.fileno())
-        probe.unlink()
     except OSError as err:
         raise UnusableRecordFolder(path, err.strerror or str(err)) from None
+    finally:
+        with contextlib.suppress(OSError):  # where the folder could not be made there is nothing to remove
+            probe.unlink(missing_ok=True)
 
 
 # ---------------------------------------------------------------------------------------------
