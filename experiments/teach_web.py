@@ -30,7 +30,7 @@ os.environ.setdefault("GRADIO_ANALYTICS_ENABLED", "False")  # the page never cal
 
 READY = "Pick an agent (or type its folder) and press Start."
 NO_SESSION = "No episode is running: pick an agent and press Start."
-NO_AGENTS = "None yet: train one (python -m experiments.rq1), or type an agent's folder beside."
+NO_AGENTS = "None found yet: train one (python -m experiments.rq1), or type an agent's folder on the right."
 WORLD_STYLE = 'style="margin:0; padding:0.6em; background:#f4f4f5; overflow:auto"'
 
 
@@ -44,7 +44,7 @@ def is_loopback(host: str) -> bool:
 
 
 def agent_choices(runs: Path) -> list[str]:
-    """The agents found under ``runs``, as the paths the Checkpoint box takes."""
+    """The agents found under ``runs``, as the paths the Agent folder box takes."""
     return [str(p) for p in find_agents(runs)]
 
 
