@@ -30,7 +30,6 @@ from experiments import teach_web
 from experiments.common import EVAL_SEED_OFFSET, UsageError, main_guard
 from experiments.plain_text import printable
 from experiments.teaching_session import TeachingSession, check_record_dir, find_checkpoint
-from ltdt_jax.compile_cache import setup as setup_compile_cache
 
 COMMANDS = {":expert": "show the expert's next action as a hint", ":help": "show these commands",
             ":q": "stop the episode"}
@@ -98,6 +97,9 @@ def run(argv=None, stdin: TextIO | None = None, stdout: TextIO | None = None) ->
     args = parse(argv)
     if args.record_dir is not None:
         check_record_dir(args.record_dir)  # before any work: teaching that cannot be saved is not started
+    # Imported after the input is checked, since it imports JAX (seconds): bad input is refused at once.
+    from ltdt_jax.compile_cache import setup as setup_compile_cache
+
     setup_compile_cache(not args.no_compile_cache)  # before the first jit
     if args.web:
         return teach_web.serve(args)

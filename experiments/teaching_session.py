@@ -18,6 +18,10 @@ The errors for what a person chose (an agent folder that holds none, an agent nu
 an environment the agent was not trained on, an unusable recording folder) carry what was wrong as
 attributes, so that each front end words the fix in its own terms (a flag, a box on the page);
 their message is the command line's.
+
+JAX and the agent's code (``ltdt_jax.checkpoint``, ``ltdt_jax.evaluate``) are imported where an
+agent is loaded and stepped, not with this module: the front ends import it before they check
+their input, and bad input is refused at once (0.4 s), not after the seconds JAX takes to import.
 """
 from __future__ import annotations
 
@@ -31,16 +35,13 @@ import uuid
 from pathlib import Path
 from typing import Any, Mapping
 
-import jax
 import numpy as np
 
 from envs.language import load_pool
 from envs.registry import get_spec
 from experiments.common import EVAL_ENV_KWARGS, UsageError
-from ltdt_jax.checkpoint import load_agent
 from ltdt_jax.embedding import SentenceEncoder
 from ltdt_jax.errors import RunError
-from ltdt_jax.evaluate import ContextBuffer, ModelPolicy, env_action
 
 AGENT_LAYOUT = "runs/<command>-<env>-<preset>/agents/<name>"
 
@@ -157,6 +158,11 @@ def _encoder(name: str, empty: str) -> SentenceEncoder:
 def load_teachable(args):
     """(spec, model_cfg, train_cfg, ModelPolicy of one agent, encoder, combine, task set, meta) of
     ``args.checkpoint`` (an Orbax folder); ``args.env`` None takes the agent's environment."""
+    import jax  # here, not at the top: see the module's docstring
+
+    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.evaluate import ModelPolicy
+
     model_cfg, train_cfg, params, stats, meta = load_agent(args.checkpoint)
     data_meta = meta.get("dataset", {})
     trained_env = data_meta.get("env")
@@ -268,6 +274,8 @@ class TeachingSession:
     def start(self, seed: int) -> View:
         """Begin a new episode; the recording folder is checked first, so a folder that cannot
         hold it raises ``UnusableRecordFolder`` with the episode in progress left as it was."""
+        from ltdt_jax.evaluate import ContextBuffer  # loaded with the agent already: see the module's docstring
+
         if self.args.record_dir is not None:
             check_record_dir(self.args.record_dir)
         self.close_recording()
@@ -308,6 +316,8 @@ class TeachingSession:
     def step(self, sentence: str) -> dict:
         """Feed ``sentence`` at this step's language token, act, record; returns the step's record.
         A failed write to the recording stops the episode and raises ``RecordingFailed``."""
+        from ltdt_jax.evaluate import env_action  # loaded with the agent already: see the module's docstring
+
         if self.done:
             raise RuntimeError("the episode is over; start a new one")
         t, info, spec = len(self.steps), self.info, self.spec
@@ -449,7 +459,12 @@ def _action_text(env, action) -> str:
 def _probabilities(head_logits: Any) -> list[np.ndarray]:
     """Per action head, the agent's action probabilities at the newest step: [n_classes] each."""
     heads = head_logits if isinstance(head_logits, (list, tuple)) else [head_logits]
-    return [np.asarray(jax.nn.softmax(np.asarray(h).reshape(-1, np.asarray(h).shape[-1])[0])) for h in heads]
+    return [_softmax(np.asarray(h).reshape(-1, np.asarray(h).shape[-1])[0]) for h in heads]
+
+
+def _softmax(logits: np.ndarray) -> np.ndarray:
+    e = np.exp(logits - logits.max())
+    return e / e.sum()
 
 
 def _top(env, probs: list[np.ndarray], top: int) -> list[tuple[str, float]]:

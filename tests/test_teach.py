@@ -243,7 +243,7 @@ def test_an_unusable_recording_folder_is_refused_before_any_work(toy_agent, tmp_
     a_file = tmp_path / "a-file"
     a_file.write_text("not a folder")
     loaded = []
-    monkeypatch.setattr(teaching_session, "load_agent", lambda *a: loaded.append(a))  # must not be reached
+    monkeypatch.setattr(teaching_session, "load_teachable", lambda *a: loaded.append(a))  # must not be reached
     for record_dir, reason in ((a_file, "it is a file, not a folder"), (a_file / "sub", "Not a directory")):
         with pytest.raises(SystemExit) as exit_:
             teach.main(["--env", "toy", "--checkpoint", str(toy_agent), "--record-dir", str(record_dir)])
@@ -328,3 +328,15 @@ def test_agents_under_runs_are_found(toy_agent, tmp_path):
     (tmp_path / "teach-recordings").mkdir()
     assert teaching_session.find_agents(tmp_path) == [tmp_path / "rq1-toy-smoke" / "agents" / "toy-pool_hf-abc"]
     assert teaching_session.find_agents(tmp_path / "absent") == []
+
+
+def test_the_front_ends_refuse_bad_input_before_importing_jax():
+    """Both front ends import the session model at the top; JAX comes only with an agent."""
+    import subprocess
+    import sys
+
+    code = ("import sys, experiments.teach, experiments.teach_web\n"
+            "try:\n    experiments.teach.main(['--env', 'nowhere', '--checkpoint', 'x'])\n"
+            "except SystemExit as e:\n    print(e.code, 'jax' in sys.modules)")
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert done.stdout.split() == ["2", "False"], done.stderr
