@@ -340,3 +340,15 @@ def test_the_front_ends_refuse_bad_input_before_importing_jax():
             "except SystemExit as e:\n    print(e.code, 'jax' in sys.modules)")
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.split() == ["2", "False"], done.stderr
+
+
+def test_a_sentence_utf8_cannot_store_is_recorded_as_it_was_embedded(toy_agent, tmp_path):
+    """A browser can send a lone surrogate; it becomes "?" in the sentence embedded and recorded."""
+    import json
+
+    live = teaching_session.TeachingSession(args_for(toy_agent, "--record-dir", str(tmp_path)))
+    live.start(7)
+    assert live.step("left \ud800 right")["text"] == "left ? right"
+    (path,) = tmp_path.glob("*.jsonl")
+    assert json.loads(path.read_text(encoding="utf-8"))["sentence"] == "left ? right"
+    live.close()
