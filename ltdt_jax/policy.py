@@ -131,7 +131,7 @@ def check_finite_outputs(out, num_agents: int) -> None:
 
 class ContextBuffer:
     """The last K steps of B episodes, right-aligned and left-padded: the evaluator's context
-    window (``experiments.teach`` and ``hindsight_mistakes`` build theirs with it too). ``push``
+    window (``experiments.teaching_session`` and ``hindsight_mistakes`` build theirs with it too). ``push``
     a step (state, return-to-go, language, timestep) before the policy call, ``record_actions``
     after it; ``context`` gives the policy's input [S, E, K, ...].
 
