@@ -10,7 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ltdt_jax.embedding import DEFAULT_MODEL, EmbeddingCache, SentenceEncoder, default_cache_dir, resolve_model
+import sqlite3
+
+from ltdt_jax.embedding import (DEFAULT_MODEL, EmbeddingCache, EmbeddingCacheError, SentenceEncoder, default_cache_dir,
+                             resolve_model)
 
 
 class FakeModel:
@@ -195,6 +198,104 @@ def test_fully_cached_run_never_imports_torch(tmp_path):
     )
     result = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
     assert result.returncode == 0, result.stderr
+
+
+def damage_vector_bytes(cache: Path, text: str, rng_seed: int = 0, size: int = 64) -> None:
+    """Overwrite ``size`` bytes of the stored vector of ``text`` in the cache file itself (SQLite's
+    integrity check still says ok: a value changed, not a page's structure)."""
+    conn = sqlite3.connect(cache)
+    conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")  # every row in the main file
+    (blob,) = conn.execute("SELECT vector FROM vectors WHERE text = ?", (text,)).fetchone()
+    conn.close()
+    data = bytearray(cache.read_bytes())
+    offset = data.find(blob)
+    assert offset >= 0 and data.find(blob, offset + 1) < 0
+    data[offset:offset + size] = np.random.default_rng(rng_seed).bytes(size)
+    cache.write_bytes(bytes(data))
+    check = sqlite3.connect(cache)
+    assert check.execute("PRAGMA integrity_check").fetchone() == ("ok",)
+    check.close()
+
+
+def test_a_damaged_row_is_embedded_again_rewritten_and_reported_once(tmp_path):
+    cache = tmp_path / "cache.sqlite"
+    texts = [f"Move {d} now, the goal is near." for d in ("up", "down", "left", "right")] * 3
+    expected = FakeEncoder(cache_path=cache).encode(texts)
+    damage_vector_bytes(cache, texts[1], size=16)  # the fake's vectors are 32 bytes
+    lines = []
+    again = FakeEncoder(cache_path=cache, log=lines.append)
+    np.testing.assert_array_equal(again.encode(texts), expected)
+    assert again.fake.batches == [[texts[1]]]  # only the damaged sentence reached the model
+    assert len(lines) == 1 and str(cache) in lines[0] and "1 damaged row" in lines[0], lines
+    third = FakeEncoder(cache_path=cache, log=lines.append)  # rewritten: nothing to repair now
+    np.testing.assert_array_equal(third.encode(texts), expected)
+    assert third.model_calls == 0 and len(lines) == 1
+
+
+def test_a_vector_moved_to_another_sentence_is_refused(tmp_path):
+    cache = tmp_path / "cache.sqlite"
+    FakeEncoder(cache_path=cache).encode(["Go up.", "Go down."])
+    conn = sqlite3.connect(cache)
+    (blob,) = conn.execute("SELECT vector FROM vectors WHERE text = 'Go up.'").fetchone()
+    conn.execute("UPDATE vectors SET vector = ? WHERE text = 'Go down.'", (blob,))
+    conn.commit()
+    conn.close()
+    lines = []
+    again = FakeEncoder(cache_path=cache, log=lines.append)
+    np.testing.assert_array_equal(again.encode(["Go down."])[0], FakeModel.vector("Go down."))
+    assert "1 damaged row" in lines[0]
+
+
+def make_legacy_cache(path: Path, model_id: str, rows: dict) -> None:
+    """A cache as written before row checksums: the table ``embeddings`` without them."""
+    conn = sqlite3.connect(path)
+    conn.execute("CREATE TABLE embeddings (model_id TEXT NOT NULL, text TEXT NOT NULL, vector BLOB NOT NULL,"
+                 " PRIMARY KEY (model_id, text)) WITHOUT ROWID")
+    conn.execute("CREATE TABLE models (model_id TEXT PRIMARY KEY, dim INTEGER NOT NULL)")
+    conn.execute("INSERT INTO models VALUES (?, ?)", (model_id, FakeModel.dim))
+    conn.executemany("INSERT INTO embeddings VALUES (?, ?, ?)",
+                     [(model_id, t, np.asarray(v, "<f4").tobytes()) for t, v in rows.items()])
+    conn.commit()
+    conn.close()
+
+
+def test_an_old_cache_is_verified_by_embedding_again_keeping_the_bytes_of_rows_that_agree(tmp_path):
+    cache = tmp_path / "old.sqlite"
+    model_id = resolve_model(DEFAULT_MODEL)[1]
+    texts = ["Go up.", "Go down.", "Pick it up."]
+    rounding = {t: FakeModel.vector(t) + np.float32(1e-7) for t in texts[:2]}  # another batch's float rounding
+    make_legacy_cache(cache, model_id, {**rounding, texts[2]: np.zeros(FakeModel.dim, np.float32)})  # the last damaged
+    lines = []
+    encoder = FakeEncoder(cache_path=cache, log=lines.append)
+    out = encoder.encode(texts)
+    np.testing.assert_array_equal(out[:2], [rounding[t] for t in texts[:2]])  # the old bytes, results as before
+    np.testing.assert_array_equal(out[2], FakeModel.vector(texts[2]))
+    assert encoder.model_sentences == 3
+    assert len(lines) == 1 and "3 row(s) written before row checksums" in lines[0] and "1 did not match" in lines[0]
+    conn = sqlite3.connect(cache)
+    assert conn.execute("SELECT COUNT(*) FROM embeddings").fetchone() == (0,)  # every row moved to the checked table
+    conn.close()
+    again = FakeEncoder(cache_path=cache, log=lines.append)
+    np.testing.assert_array_equal(again.encode(texts), out)
+    assert again.model_calls == 0 and len(lines) == 1
+
+
+@pytest.mark.parametrize("damage", ["not a database", "malformed pages"])
+def test_a_malformed_cache_file_is_one_error_naming_it_and_the_fix(tmp_path, damage):
+    cache = tmp_path / "cache.sqlite"
+    if damage == "not a database":
+        cache.write_bytes(b"this is not an SQLite file" * 200)
+    else:
+        FakeEncoder(cache_path=cache).encode([f"sentence {i} " * 20 for i in range(300)])
+        sqlite3.connect(cache).execute("PRAGMA wal_checkpoint(TRUNCATE)").close()
+        data = bytearray(cache.read_bytes())
+        data[4096:12288] = b"\xff" * 8192  # the b-tree pages after the header
+        cache.write_bytes(bytes(data))
+    with pytest.raises(EmbeddingCacheError) as info:
+        FakeEncoder(cache_path=cache).encode([f"sentence {i} " * 20 for i in range(300)])
+    message = str(info.value)
+    assert "\n" not in message and str(cache) in message and "LTDT_CACHE_DIR" in message
+    assert "delete that file" in message and "cache_path" not in message
 
 
 # -- the real model --------------------------------------------------------------------------
