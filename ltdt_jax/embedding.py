@@ -131,6 +131,9 @@ class EmbeddingCache:
             yield
         except sqlite3.Error as err:
             raise EmbeddingCacheError(self._describe(err)) from None
+        except OSError as err:  # its folder cannot be made
+            raise EmbeddingCacheError(f"the sentence-embedding cache {self.path} cannot be created ({err.strerror or err}):"
+                                      " set LTDT_CACHE_DIR to a folder you can write to") from None
 
     def _describe(self, err: sqlite3.Error) -> str:
         name = getattr(err, "sqlite_errorname", "")
