@@ -6,14 +6,18 @@ mid-save keeps its previous checkpoint. Each finished step also holds ``files.sh
 SHA-256 of every file Orbax wrote for it, checked before Orbax reads any of them, and its ``meta``
 a SHA-256 of every array of the train state, checked after: a damaged file is refused with its
 name and the folder to delete, never evaluated (``CheckpointError``), and so are non-finite
-parameters.
+parameters. The manifest is also the mark of a step this project wrote (``written_here``): a
+folder that holds numbered folders of anything else is refused as not an agent's, naming what
+was expected, and nothing in it is ever called damaged.
 """
 from __future__ import annotations
 
+import errno
 import hashlib
 import json
 import logging
 import os
+import shutil
 import sys
 from pathlib import Path
 from typing import Any, Mapping
@@ -50,10 +54,43 @@ def file_digests(step_dir: Path) -> dict[str, str]:
             for p in sorted(step_dir.rglob("*")) if p.is_file() and p.name != FILES_MANIFEST}
 
 
+ITEMS = ("state", "stats", "meta")
+AGENT_FOLDERS = "a trained agent's directory (runs/<command>-<env>-<preset>/agents/<name>) or its checkpoints/ folder"
+
+
+def _has_items(step_dir: Path) -> bool:
+    return all((step_dir / item).is_dir() for item in ITEMS)
+
+
 def has_step(directory: str | os.PathLike, step: int) -> bool:
     """Whether ``directory`` holds the finished checkpoint of ``step`` (no Orbax call)."""
     step_dir = Path(directory) / str(int(step))
-    return step_dir.is_dir() and all((step_dir / item).is_dir() for item in ("state", "stats", "meta"))
+    return step_dir.is_dir() and _has_items(step_dir)
+
+
+def written_here(step_dir: Path) -> bool:
+    """Whether a numbered folder is a checkpoint step this project wrote: it holds the file
+    manifest every save writes last, or (a step saved before the manifest existed, or killed just
+    before it) Orbax's folders of our three items. Only such a folder is ever called damaged, with
+    advice to delete it."""
+    return (step_dir / FILES_MANIFEST).is_file() or _has_items(step_dir)
+
+
+def check_checkpoint_folder(directory: Path) -> None:
+    """Refuse, before Orbax is asked (its manager creates a missing folder and reads any numbered
+    one as a step), a folder that is not a checkpoints folder this project wrote: naming it and
+    what was expected, never advising to delete anything in it."""
+    if not directory.is_dir():
+        raise CheckpointError(f"{directory} is not a folder: pass {AGENT_FOLDERS}")
+    steps = sorted((p for p in directory.iterdir() if p.name.isdigit() and p.is_dir()), key=lambda p: int(p.name))
+    if not steps:
+        raise CheckpointError(f"no checkpoint in {directory}: train an agent first (it writes <run>/checkpoints)")
+    foreign = [p for p in steps if not written_here(p)]
+    if foreign:
+        raise CheckpointError(
+            f"{directory} is not a trained agent's checkpoints folder: its folder {foreign[-1].name}/ is not a "
+            f"checkpoint step written by ltdt-jax (expected {FILES_MANIFEST}, or the folders {', '.join(ITEMS)}, in "
+            f"it); pass {AGENT_FOLDERS}")
 
 
 def _is_closed_loop_callback(unraisable) -> bool:
@@ -107,6 +144,7 @@ class Checkpointer:
 
     def save(self, step: int, state: Any, stats: Mapping[str, np.ndarray], meta: Mapping[str, Any]) -> None:
         stats = {k: np.asarray(v) for k, v in stats.items()}
+        self.check_space(step, (state, stats))
         checksums = {"state": array_checksums(state), "stats": array_checksums(stats)}
         self.manager.save(
             step,
@@ -123,6 +161,17 @@ class Checkpointer:
             tmp.write_text(json.dumps(file_digests(step_dir), indent=0, sort_keys=True))
             os.replace(tmp, step_dir / FILES_MANIFEST)
             self._verified.add(int(step))
+
+    def check_space(self, step: int, trees: Any) -> None:
+        """Refuse to start a save the disk has no room for (an ``OSError`` ENOSPC naming the step's
+        folder): Orbax's writer threads, failing one by one on a full disk, log hundreds of lines of
+        tracebacks before the failure reaches the caller. The arrays' bytes and 256 KiB of metadata
+        bound what Orbax writes (it compresses the arrays)."""
+        need = sum(getattr(x, "nbytes", 0) for x in jax.tree_util.tree_leaves(trees)) + (256 << 10)
+        free = shutil.disk_usage(self.directory).free
+        if free < need:
+            raise OSError(errno.ENOSPC, f"No space left on device: {free:,} bytes free, checkpoint step {step} needs "
+                          f"about {need:,}", str(self.step_dir(step)))
 
     def verify_files(self, step: int) -> None:
         """Check every file of ``step`` against its ``files.sha256.json`` before Orbax reads any:
@@ -222,12 +271,9 @@ def load_agent(checkpoint_dir: str | os.PathLike, step: int | None = None):
     """
     from ltdt_jax.train import abstract_train_state  # local import: train imports this module
 
+    check_checkpoint_folder(Path(checkpoint_dir).absolute())
     ckpt = Checkpointer(checkpoint_dir)
     try:
-        if ckpt.latest_step() is None:
-            raise CheckpointError(
-                f"no checkpoint in {ckpt.directory}: train an agent first (it writes <run>/checkpoints)"
-            )
         step = ckpt.latest_step() if step is None else step
         meta = ckpt.read_meta(step)
         try:
@@ -277,8 +323,13 @@ def check_finite(params: Any, meta: Mapping[str, Any], where: Path) -> None:
         if not finite.all():
             i = int(np.argmin(finite))
             seed = seeds[i] if i < len(seeds) else i
+            agent_dir = where.parent.parent
+            # The agent's whole folder only where it is one that training wrote (<agent>/checkpoints/<step>).
+            ours = where.parent.name == "checkpoints" and (agent_dir / "metrics.jsonl").is_file()
+            fix = (f"delete {agent_dir} to train the agent again" if ours else
+                   "delete that step folder (an earlier step, if any, is used)")
             raise CheckpointError(
                 f"non-finite parameters ({jax.tree_util.keystr(path)}) for seed {seed} of agent "
-                f"{meta.get('agent', where.parent.parent.name)} in {where}: the checkpoint is damaged or training "
-                f"diverged; delete {where.parent.parent} to train the agent again"
+                f"{meta.get('agent', agent_dir.name)} in {where}: the checkpoint is damaged or training "
+                f"diverged; {fix}"
             )
