@@ -37,6 +37,8 @@ import numpy as np
 from envs.registry import KNOWN_ENVS, get_spec
 from ltdt_jax import tblog
 from ltdt_jax.data import json_default
+from ltdt_jax.embedding import default_cache_dir
+from ltdt_jax.errors import disk_full
 
 PRESETS = ("smoke", "medium", "paper")
 PARALLEL_MODES = ("none", "data", "seeds", "auto")  # ltdt_jax.parallel.MODES (not imported: no JAX at parse time)
@@ -243,6 +245,7 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
         if not 0.0 <= getattr(args, name) <= 1.0:
             raise UsageError(f"--{name.replace('_', '-')} must be a probability in [0, 1], got {getattr(args, name)}")
     check_seeds(getattr(args, "seeds", None))
+    check_run_dir(args.run_dir)
     if args.pool is not None and not Path(args.pool).is_file():
         raise UsageError(f"--pool {args.pool} is not a file")
     check_inputs(args)
@@ -400,15 +403,40 @@ def resolve_teacher_options(args, name: str, options: Mapping | None) -> dict:
     return dict(flags, **(options or {}))
 
 
+_run_dirs: list[Path] = []  # the run directories of this process's commands, for a full disk's message
+
+
+def check_run_dir(run_dir: Path | None) -> None:
+    """Refuse a --run-dir that is a file, or in a folder that cannot be written, before any work
+    (and before anything is created)."""
+    if run_dir is None:
+        return
+    run_dir = Path(run_dir)
+    existing = next(p for p in (run_dir, *run_dir.absolute().parents) if p.exists())
+    if not existing.is_dir():
+        raise UsageError(f"--run-dir {run_dir}: {existing} is a file, not a folder: pass a folder (it is created "
+                         "if missing), e.g. runs/my-run")
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise UsageError(f"--run-dir {run_dir} cannot be written ({existing} is read-only or not yours): pass a "
+                         "folder you can write to")
+
+
 def run_dir_for(args, command: str) -> Path:
     run_dir = args.run_dir or Path("runs") / f"{command}-{args.env}-{args.preset}"
-    run_dir.mkdir(parents=True, exist_ok=True)
-    if not getattr(args, "coordinator", None):  # the processes of one multi-process run share it
-        from experiments.lock import lock_run_dir
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        if not getattr(args, "coordinator", None):  # the processes of one multi-process run share it
+            from experiments.lock import lock_run_dir
 
-        lock_run_dir(run_dir)
-    config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
-    write_json(run_dir / "config.json", {"command": command, **config})
+            lock_run_dir(run_dir)
+        config = {k: (str(v) if isinstance(v, Path) else v) for k, v in vars(args).items()}
+        write_json(run_dir / "config.json", {"command": command, **config})
+    except OSError as err:
+        if disk_full(err) is not None:
+            raise
+        raise UsageError(f"the run directory {run_dir} cannot be written ({type(err).__name__}: {err.strerror or err}) "
+                         "in --run-dir: pass a folder you can write to") from None
+    _run_dirs.append(run_dir)
     return run_dir
 
 
@@ -419,8 +447,13 @@ def run_dir_for(args, command: str) -> Path:
 def write_atomic(path: Path, text: str) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.name}.{uuid.uuid4().hex[:6]}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text)
+        os.replace(tmp, path)
+    except OSError as err:
+        tmp.unlink(missing_ok=True)
+        err.filename = err.filename or str(path)  # a failed write() names no file
+        raise
 
 
 def write_json(path: Path, obj: Any) -> None:
@@ -454,6 +487,21 @@ def read_checked_json(path: Path, log: Callable[[str], None] | None = None) -> d
 def said_by(options: Mapping) -> dict:
     """The options that change what a teacher says (the cache key's part): all but where the API key is."""
     return {k: v for k, v in options.items() if k != "api_key_env"}
+
+
+# The results column of a teacher option, named as the flag that sets it; others are teacher_<option>.
+OPTION_COLUMNS = {"base_url": "llm_base_url", "model": "llm_model", "setting": "teacher_setting", "p": "teacher_p",
+                  "mode": "disturb_mode"}
+
+
+def teacher_columns(evaluation: Mapping, spec) -> dict:
+    """The options that changed what an evaluation's teacher said (``said_by``), as results columns:
+    none for a teacher without options (the simulated human), so those tables are as they were; the
+    disturbed teacher's rule where the environment has several, the default one included."""
+    options = said_by(evaluation.get("teacher_options") or {})
+    if evaluation.get("teacher") == "disturbed" and spec.disturb_modes:
+        options.setdefault("mode", spec.disturb_modes[0])  # EnvSpec.disturb_modes: the default's first
+    return {OPTION_COLUMNS.get(k, f"teacher_{k}"): v for k, v in options.items()}
 
 
 def check_teacher_failures(teacher) -> None:
@@ -849,6 +897,8 @@ class Results:
         self.ctx, self.rows, self.episodes = ctx, [], []
 
     def add(self, label: Mapping[str, Any], evaluation: Mapping) -> None:
+        columns = teacher_columns(evaluation, self.ctx.spec)
+        label = dict(label, **{k: v for k, v in columns.items() if k not in label})
         self.rows.append(summary_row(label, evaluation))
         self.episodes += episode_rows(label, evaluation)
 
@@ -906,8 +956,10 @@ def episode_rows(label: Mapping[str, Any], evaluation: Mapping) -> list[dict]:
 
 
 def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str) -> str:
-    label_keys = [k for k in rows[0] if not any(k.endswith(s) for s in ("_mean", "_std", "_ci95", "_episode_se"))
-                  and k not in ("runs", "episodes_per_run", "teacher_failed_requests")] if rows else []
+    # Every row's labels, in order of appearance: rows of different teachers have different options.
+    label_keys = [k for k in dict.fromkeys(k for r in rows for k in r)
+                  if not any(k.endswith(s) for s in ("_mean", "_std", "_ci95", "_episode_se"))
+                  and k not in ("runs", "episodes_per_run", "teacher_failed_requests")]
     lines = [f"# {command}: {meta.get('env', '')} ({meta.get('preset', '')})", ""]
     lines.append(" ".join(f"{k}={v}" for k, v in meta.items() if k not in ("env", "preset")))
     lines.append("")
@@ -925,7 +977,7 @@ def summary_markdown(command: str, rows: list[dict], meta: Mapping, metric: str)
         return f"{row[f'{m}_mean']:.3f}{err_text}"
 
     for row in rows:
-        lines.append("| " + " | ".join([str(row[k]) for k in label_keys] + [
+        lines.append("| " + " | ".join([str(row.get(k, "")) for k in label_keys] + [
             cell(row, "return"), cell(row, "success"), cell(row, "path_weighted_return"),
             f"{row['runs']} x {row['episodes_per_run']}"]) + " |")
     lines.append("")
@@ -1059,14 +1111,24 @@ def main_guard(run: Callable[[Sequence[str] | None], Any], argv=None):
         return run(argv)
     except Exception as err:
         code = 2 if isinstance(err, UsageError) else 1 if isinstance(err, expected_errors()) else None
-        if code is None:
+        full = disk_full(err) if code is None else None  # the expected errors say it their own way
+        if code is None and full is None:
             raise
         if debug:
             import traceback
 
             traceback.print_exc()
-        print(f"error: {one_line(err)}", file=sys.stderr)
-        raise SystemExit(code)
+        print(f"error: {one_line(err) if full is None else disk_full_message(full, err)}", file=sys.stderr)
+        raise SystemExit(code or 1)
+
+
+def disk_full_message(path: str, err: BaseException) -> str:
+    """The line for a run stopped by a full disk (``ltdt_jax.errors.disk_full``): the file, else
+    the folders the run writes in."""
+    where = path or f"the run directory {_run_dirs[-1] if _run_dirs else 'runs/'} or the caches in {default_cache_dir()}"
+    detail = err.strerror if isinstance(err, OSError) and err.strerror else f"{type(err).__name__}: {one_line(err)[:200]}"
+    return (f"disk full writing {where} ({detail}): free space on that disk (or set LTDT_CACHE_DIR / --run-dir to "
+            "another one), then run the same command again: finished work is kept")
 
 
 def one_line(err: BaseException) -> str:
