@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import os
+import sqlite3
 import subprocess
 import sys
 import textwrap
@@ -9,8 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-import sqlite3
 
 from ltdt_jax.embedding import (DEFAULT_MODEL, EmbeddingCache, EmbeddingCacheError, SentenceEncoder, default_cache_dir,
                              resolve_model)
@@ -200,17 +199,17 @@ def test_fully_cached_run_never_imports_torch(tmp_path):
     assert result.returncode == 0, result.stderr
 
 
-def damage_vector_bytes(cache: Path, text: str, rng_seed: int = 0, size: int = 64) -> None:
-    """Overwrite ``size`` bytes of the stored vector of ``text`` in the cache file itself (SQLite's
-    integrity check still says ok: a value changed, not a page's structure)."""
+def damage_vector_bytes(cache: Path, text: str, size: int) -> None:
+    """Overwrite the first ``size`` bytes of the stored vector of ``text`` in the cache file itself
+    (SQLite's integrity check still says ok: a value changed, not a page's structure)."""
     conn = sqlite3.connect(cache)
     conn.execute("PRAGMA wal_checkpoint(TRUNCATE)")  # every row in the main file
     (blob,) = conn.execute("SELECT vector FROM vectors WHERE text = ?", (text,)).fetchone()
     conn.close()
     data = bytearray(cache.read_bytes())
-    offset = data.find(blob)
-    assert offset >= 0 and data.find(blob, offset + 1) < 0
-    data[offset:offset + size] = np.random.default_rng(rng_seed).bytes(size)
+    offset = data.find(blob[:size])  # a long row overflows onto other pages: its first bytes are together
+    assert offset >= 0 and data.find(blob[:size], offset + 1) < 0
+    data[offset:offset + size] = np.random.default_rng(36).bytes(size)
     cache.write_bytes(bytes(data))
     check = sqlite3.connect(cache)
     assert check.execute("PRAGMA integrity_check").fetchone() == ("ok",)

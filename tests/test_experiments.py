@@ -1,5 +1,6 @@
 """The experiment commands, in-process on tiny sizes: outputs, resume, and input errors."""
 import json
+import types
 
 import pytest
 
@@ -141,12 +142,19 @@ def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     before = set((run_dir / "agents").iterdir())
     out = frequency.run(["--env", "toy", "--run-dir", str(run_dir), "--probabilities", "0", "1", *FAST])
     assert [r["p"] for r in out["rows"]] == [0.0, 1.0]
+    # every results file records the option that changed what the teacher said (issue 36)
+    assert [r["teacher_p"] for r in json.loads((run_dir / "results.json").read_text())["rows"]] == [0.0, 1.0]
+    assert "teacher_p" in (run_dir / "results.csv").read_text().splitlines()[0]
+    header = next(line for line in (run_dir / "summary.md").read_text().splitlines() if line.startswith("| "))
+    assert " teacher_p " in header
     out = corrupted.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert [r["teacher"] for r in out["rows"]] == ["empty", "empty", "disturbed"]
     with pytest.raises(common.UsageError, match="--disturb-mode flip: toy has no such disturbance rule"):
         corrupted.run(["--env", "toy", "--run-dir", str(run_dir), "--disturb-mode", "flip", *FAST])
     out = aligned.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert len(out["rows"]) == 10
+    aligned_rows = [r for r in out["rows"] if r["evaluation"] == "aligned"]  # "none" is the silent teacher
+    assert [r.get("teacher_setting") for r in aligned_rows] == [None if s == "none" else s for s in common.RQ1_SETTINGS]
     out = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert len(out["rows"]) >= 3 and all(0 <= r["difficulty"] <= 1 for r in out["rows"])
     games = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), "--configuration", "game", *FAST])
@@ -216,3 +224,23 @@ def test_the_disturb_mode_is_a_teacher_option_so_it_is_in_the_evaluation_key():
     assert common.resolve_teacher_options(args, "empty", None) == {}
     args = parser.parse_args(["--env", "alfworld"])
     assert common.resolve_teacher_options(args, "disturbed", None) == {}  # the default's key is unchanged
+
+
+def test_results_record_every_teacher_option_that_changes_what_it_says():
+    spec = types.SimpleNamespace(disturb_modes=("mixed", "flip"))
+    llm = {"teacher": "llm", "teacher_options": {"base_url": "http://127.0.0.1:8000/v1", "model": "m", "api_key_env": "K"}}
+    assert common.teacher_columns(llm, spec) == {"llm_base_url": "http://127.0.0.1:8000/v1", "llm_model": "m"}
+    assert common.teacher_columns({"teacher": "disturbed", "teacher_options": {}}, spec) == {"disturb_mode": "mixed"}
+    assert common.teacher_columns({"teacher": "disturbed", "teacher_options": {"mode": "flip"}}, spec) == {
+        "disturb_mode": "flip"}
+    assert common.teacher_columns({"teacher": "disturbed", "teacher_options": {}},
+                                  types.SimpleNamespace(disturb_modes=())) == {}  # one rule: nothing to choose
+    assert common.teacher_columns({"teacher": "simulated-human", "teacher_options": {}}, spec) == {}
+    # rows of teachers with different options: every option is a column, empty where a row has none
+    overall = {m: {"mean": 0.5, "std": 0.0, "ci95": 0.0, "n": 3} for m in ("return", "success", "path_weighted_return")}
+    evaluation = {"overall": overall, "episodes": [{"return": 0.5, "success": 0.5}] * 3}
+    rows = [common.summary_row({"condition": "a", "teacher": "empty"}, evaluation),
+            common.summary_row({"condition": "b", "teacher": "disturbed", "disturb_mode": "flip"}, evaluation)]
+    table = common.summary_markdown("corrupted", rows, {"env": "alfworld", "preset": "medium"}, "success")
+    assert "| condition | teacher | disturb_mode | return |" in table
+    assert "| a | empty |  | 0.500" in table and "| b | disturbed | flip | 0.500" in table
