@@ -13,7 +13,11 @@ exists, so the damaged file stays and every later run warns and compiles again. 
 gets its SHA-256 beside it (``<key>-sha256``) when it is written, checked when it is read; an
 entry that does not match is deleted before JAX sees it, so JAX compiles and writes it anew. An
 entry without the digest (written before it, or by a process killed between the two writes) is
-kept only if it decompresses, and then gets its digest.
+kept only if it decompresses, and then gets its digest. Measured on a toy rq1 run (one setting,
+its 171 entries each with 64 bytes overwritten, a loaded 2-core machine): JAX alone warned 54
+times and compiled again on each of two later runs (compile phase 37.7 s, 57.8 s); checked, the
+first later run said it in one line and wrote them again (18.4 s), the next loaded every entry
+(4.0 s). The digests of those 171 entries (1.2 MB) take about 1 ms to check.
 """
 from __future__ import annotations
 
