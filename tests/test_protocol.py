@@ -68,7 +68,7 @@ def test_metaworld_evaluations_use_the_disturbed_task_sets_unless_told_not_to(tm
         return Report()
 
     cfg = type("Cfg", (), {"target_return": 1.0, "return_scale": 1.0, "context_len": 2, "num_steps": 1})()
-    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda d: (cfg, cfg, None, {}, {"seeds": [0]}))
+    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda d, step=None: (cfg, cfg, None, {}, {"seeds": [0]}))
     monkeypatch.setattr(ltdt_jax.evaluate, "ModelPolicy", lambda *a: None)
     monkeypatch.setattr(ltdt_jax.evaluate, "evaluate", fake_evaluate)
     args = rq1.parse(["--env", "metaworld", "--run-dir", str(tmp_path), "--no-progress", *flag])
