@@ -219,6 +219,10 @@ def test_minari_data_collector_records_infos(env_id, tmp_path, monkeypatch):
         dataset = env.create_dataset("ltdt/collected-test-v0", algorithm_name="expert")
     finally:
         env.close()
+        # minari 0.5.4's close deletes its TemporaryDirectory's folder but leaves the object's
+        # finalizer armed, which warns "Implicitly cleaning up" inside whatever test runs when it is
+        # collected (test_gym_registry's warning check); cleanup() disarms it (a missing folder is fine).
+        env._tmp_dir.cleanup()
     episodes = list(minari.load_dataset("ltdt/collected-test-v0").iterate_episodes())
     assert len(episodes) == 2 and dataset.total_episodes == 2
     for episode in episodes:
