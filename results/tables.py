@@ -344,30 +344,26 @@ def rq1_rows(env: str, silence: float):
     return results, rows
 
 
-def claim_rq1_pool_best(env, silence):
+def rq1_claim(env: str, silence: float, setting: str, rivals: tuple[str, ...] | None):
+    """RQ1's ``setting`` against the best of ``rivals`` (None: every other setting)."""
     results, rows = rq1_rows(env, silence)
-    if results is None:
+    if results is None or setting not in rows:
         return None
-    best = max((s for s in rows if s != "pool_hf"), key=lambda s: rows[s]["success_mean"])
-    return results, (f"{versus(stat(rows['pool_hf']), stat(rows[best]))} (pool H+F {rows['pool_hf']['success_mean']:.2f} "
-                     f"vs {LABELS[best]} {rows[best]['success_mean']:.2f})")
+    best = max((s for s in rows if s != setting and (rivals is None or s in rivals)), key=lambda s: rows[s]["success_mean"])
+    return results, (f"{versus(stat(rows[setting]), stat(rows[best]))} ({LABELS[setting]} "
+                     f"{rows[setting]['success_mean']:.2f} vs {LABELS[best]} {rows[best]['success_mean']:.2f})")
+
+
+def claim_rq1_pool_best(env, silence):
+    return rq1_claim(env, silence, "pool_hf", None)
 
 
 def claim_rq1_hf_above_none(env, silence):
-    results, rows = rq1_rows(env, silence)
-    if results is None or "template_hf" not in rows:
-        return None
-    return results, (f"{versus(stat(rows['template_hf']), stat(rows['none']))} (template H+F "
-                     f"{rows['template_hf']['success_mean']:.2f} vs none {rows['none']['success_mean']:.2f})")
+    return rq1_claim(env, silence, "template_hf", ("none",))
 
 
 def claim_rq1_hf_above_parts(env, silence):
-    results, rows = rq1_rows(env, silence)
-    if results is None or "template_hf" not in rows:
-        return None
-    part = max(("template_h", "template_f"), key=lambda s: rows[s]["success_mean"])
-    return results, (f"{versus(stat(rows['template_hf']), stat(rows[part]))} (template H+F "
-                     f"{rows['template_hf']['success_mean']:.2f} vs {LABELS[part]} {rows[part]['success_mean']:.2f})")
+    return rq1_claim(env, silence, "template_hf", ("template_h", "template_f"))
 
 
 def rq2_groups() -> dict[tuple[str, float], tuple[dict, dict]]:
@@ -431,7 +427,7 @@ def claim_frequency_p0_about_none(env, silence):
     p0 = min(results["rows"], key=lambda r: r["p"])
     (a, da), (b, db) = stat(p0), stat(rq1["none"])
     verdict = "holds, CIs overlap" if abs(a - b) <= da + db else "fails"
-    return results, f"{verdict} (pool H+F at p = 0 {a:.2f} ± {da:.2f} vs none {b:.2f} ± {db:.2f}, RQ1's)"
+    return results, f"{verdict} (pool H+F at p = 0 {a:.2f} ± {da:.2f} vs no language {b:.2f} ± {db:.2f}, RQ1's)"
 
 
 def claim_corrupted(env, silence):
@@ -441,7 +437,7 @@ def claim_corrupted(env, silence):
     rows = {r["condition"]: r for r in results["rows"]}
     disturbed, none = rows["Pool H+F / disturbed"], rows["No Language / empty"]
     return results, (f"{versus(stat(disturbed), stat(none))} (disturbed pool H+F {disturbed['success_mean']:.2f} "
-                     f"vs none {none['success_mean']:.2f})")
+                     f"vs no language {none['success_mean']:.2f})")
 
 
 def aligned_rows(env, silence):
@@ -484,7 +480,7 @@ def claim_new_voice(env, silence):
     pool = rob["pool_hf"]
     gain = pool["gain_own"]
     if gain["mean"] - gain["ci95"] <= 0 or pool["fraction"] is None:
-        return results, f"no clear gain to keep (gain over none on the own split {gain['mean']:+.2f} ± {gain['ci95']:.2f})"
+        return results, f"no clear gain to keep (gain over no language on the own split {gain['mean']:+.2f} ± {gain['ci95']:.2f})"
     return results, f"{'holds' if pool['fraction'] >= 0.9 else 'fails'} (robustness fraction {pool['fraction']:.2f})"
 
 
