@@ -12,7 +12,7 @@ import time
 
 import numpy as np
 
-from envs.language import load_pool, realise
+from envs.pools import load_pool, realise
 from envs.messenger import SPEC
 from envs.messenger.env import MessengerBatch
 

@@ -24,7 +24,7 @@ import gymnasium as gym
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from envs.metaworld.behaviour import make_behaviour  # noqa: E402
+from envs.metaworld.perturbed import make_behaviour  # noqa: E402
 from envs.metaworld.env import MetaWorldMacroEnv  # noqa: E402
 
 

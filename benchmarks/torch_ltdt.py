@@ -443,7 +443,7 @@ def evaluate_reference(
         if teacher is None:
             return ""
         h, f = teacher([info], None if last_action is None else [last_action], np.ones(1, bool))[0]
-        from envs.language import join_parts
+        from envs.pools import join_parts
 
         return join_parts(h, f)
 

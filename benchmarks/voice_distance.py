@@ -34,7 +34,7 @@ from typing import Mapping, Sequence
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from envs.language import PoolError, Pool, load_pool  # noqa: E402
+from envs.pools import PoolError, Pool, load_pool  # noqa: E402
 from envs.voice import normalise, overlaps, pool_sentences  # noqa: E402
 from experiments.common import UsageError, main_guard, write_atomic, write_json  # noqa: E402
 from ltdt_jax.embedding import DEFAULT_MODEL, SentenceEncoder  # noqa: E402

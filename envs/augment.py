@@ -21,7 +21,7 @@ from typing import Callable, Sequence
 
 import numpy as np
 
-from envs.language import Pool, slot_names
+from envs.pools import Pool, slot_names
 
 # ---------------------------------------------------------------------------------------------
 # Small text helpers (slots such as "{direction}" are never changed)

@@ -83,7 +83,7 @@ class EnvSpec:
       name: registry name, e.g. ``"messenger"``.
       make_env: ``make_env(**env_kwargs) -> env`` (gymnasium-style, see the module docstring).
       make_behaviour: ``make_behaviour(**kwargs) -> BehaviourPolicy`` for data collection.
-      pool_path: the shipped paraphrase-pool JSON file (see ``envs.language``).
+      pool_path: the shipped paraphrase-pool JSON file (see ``envs.pools``).
       disturb: ``disturb(feedback, rng) -> Feedback``: the disturbed-feedback ablation's rule.
       disturb_modes: names of the rules ``disturb(feedback, rng, mode=...)`` also takes, the
         default's first (ALFWorld: mixed, flip, wrong_action); () where there is one rule.

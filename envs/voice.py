@@ -1,7 +1,7 @@
 """Independent evaluation pools in a different voice, and the check that they owe nothing to training.
 
 An environment may ship ``pool_eval_voice.json`` beside its ``pool.json``: a pool in the same
-format (see ``envs.language``) with the same template keys, kinds and slots, whose sentences are
+format (see ``envs.pools``) with the same template keys, kinds and slots, whose sentences are
 all for evaluation (``split`` gives ``test`` 1.0) and are written by a different hand, so that an
 agent trained on ``pool.json`` is evaluated on a speaker it never heard.
 
@@ -22,7 +22,7 @@ import unicodedata
 from pathlib import Path
 from typing import Iterable, Sequence
 
-from envs.language import PoolError, load_pool
+from envs.pools import PoolError, load_pool
 
 SLOT_TOKEN = "<slot>"
 _SLOT = re.compile(r"\{[^{}]*\}")

@@ -297,9 +297,9 @@ def check_voice_args(args) -> None:
 
 def check_eval_pool_file(path: Path, args, flag: str) -> None:
     """A pool file an evaluation teacher can word this environment's feedback from: it loads
-    (``envs.language.load_pool``), has a test split, and has every template key of the training
+    (``envs.pools.load_pool``), has a test split, and has every template key of the training
     pool with the same slots."""
-    from envs.language import PoolError, load_pool
+    from envs.pools import PoolError, load_pool
 
     try:
         pool = load_pool(path)
@@ -336,7 +336,7 @@ def check_seeds(seeds: Sequence[int] | None) -> None:
 def check_inputs(args) -> None:
     """Every input file and every name that later stages load, checked now (no JAX, no model):
     the pool (and that it fits the environment), the encoder, the teacher and its options."""
-    from envs.language import PoolError, check_pool_fits, load_pool
+    from envs.pools import PoolError, check_pool_fits, load_pool
     from ltdt_jax.embedding import EncoderError, check_model_available
 
     spec = get_spec(args.env)
@@ -370,7 +370,7 @@ def check_inputs(args) -> None:
 
 
 def check_teacher(args) -> None:
-    from envs.language import SETTINGS
+    from envs.pools import SETTINGS
     from ltdt_jax.teachers import TEACHERS
 
     name = args.teacher
@@ -626,7 +626,7 @@ class Context:
         self.eval_episodes = args.eval_episodes or sizes.eval_episodes
         self.progress = not args.no_progress
         self._encoder = None
-        from envs.language import load_pool
+        from envs.pools import load_pool
 
         self.pool_path = Path(args.pool) if args.pool else self.spec.pool_path
         self.pool = load_pool(self.pool_path)
@@ -870,7 +870,7 @@ class Context:
     def teacher(self, name: str, eval_pool: Path | None = None, **options):
         """The evaluation teacher ``name``, wording from the test split of ``eval_pool`` (default:
         --eval-pool, else the training pool)."""
-        from envs.language import load_pool
+        from envs.pools import load_pool
         from ltdt_jax.teachers import make_teacher
 
         pool = self.eval_pool if eval_pool is None or Path(eval_pool) == self.eval_pool_path else load_pool(eval_pool)
@@ -1141,7 +1141,7 @@ def expected_errors() -> tuple[type[BaseException], ...]:
     """The failures a command reports in one line (exit code 1): their messages say what is wrong,
     where, and how to fix it. Anything else is a bug and keeps its traceback."""
     from envs.alfworld.data import NoGamesError
-    from envs.language import PoolError
+    from envs.pools import PoolError
     from ltdt_jax.data import DatasetError
     from ltdt_jax.embedding import EncoderError
     from ltdt_jax.errors import RunError

@@ -29,7 +29,7 @@ from experiments.common import (EVAL_SEED_OFFSET, LABELS, Context, UsageError, b
                                 main_guard, read_checked_json, write_atomic, write_checked_json, write_json)
 
 SETTINGS = ("none", "template_h")
-MISTAKES = ("navigation", "pick_drop", "bin")  # envs.homegrid.behaviour.MISTAKE_KINDS
+MISTAKES = ("navigation", "pick_drop", "bin")  # envs.homegrid.perturbed.MISTAKE_KINDS
 MISTAKE_LABELS = {"navigation": "Navigation", "pick_drop": "Object Pick/Drop", "bin": "Bin manipulation"}
 RUNS = {"smoke": 20, "medium": 100, "paper": 500}
 HISTORY = ("aligned", "mistake_only")
@@ -96,7 +96,7 @@ class Probe:
 def draw_probes(spec, mistakes: Sequence[str], runs: int, first_seed: int, env_kwargs) -> list[Probe]:
     """``runs`` probes per mistake type from consecutive episode seeds; a seed where the mistake
     never applies (e.g. no closed bin on the expert's way) is passed over."""
-    from envs.homegrid.behaviour import inject_mistake, mistake_steps
+    from envs.homegrid.perturbed import inject_mistake, mistake_steps
 
     probes = []
     for kind in mistakes:

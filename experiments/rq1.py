@@ -34,7 +34,7 @@ def parse(argv=None):
                         "envs/<env>/pool_eval_voice.json) and report each setting's robustness fraction")
     args = p.parse_args(argv)
     check_common(args)
-    from envs.language import SETTINGS
+    from envs.pools import SETTINGS
 
     bad = [s for s in args.settings if s not in SETTINGS]
     if bad:

@@ -30,7 +30,7 @@ def parse(argv=None):
     check_shots(args.shots)
     if not 0 <= args.adapt_draw <= MAX_DRAW:
         raise UsageError(f"--adapt-draw must be in 0-{MAX_DRAW}, got {args.adapt_draw}")
-    from envs.language import SETTINGS
+    from envs.pools import SETTINGS
 
     bad = [s for s in args.settings + [args.adapt_setting] if s not in SETTINGS]
     if bad:

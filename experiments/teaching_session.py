@@ -37,7 +37,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from envs.language import load_pool
+from envs.pools import load_pool
 from envs.registry import get_spec
 from experiments.common import EVAL_ENV_KWARGS, UsageError
 from ltdt_jax.embedding import SentenceEncoder

@@ -35,7 +35,7 @@ from typing import Any, Callable, Iterable, Sequence
 
 import numpy as np
 
-from envs.language import join_parts
+from envs.pools import join_parts
 from ltdt_jax.errors import RunError
 
 DEFAULT_MODEL = "all-MiniLM-L6-v2"

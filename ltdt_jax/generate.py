@@ -24,7 +24,7 @@ import numpy as np
 
 from envs import augment
 from envs.base import Feedback
-from envs.language import SETTINGS, Pool, load_pool, realise
+from envs.pools import SETTINGS, Pool, load_pool, realise
 from envs.registry import get_spec
 from envs.voice import default_eval_voice_path, pool_sentences
 from ltdt_jax.data import Dataset, tile_image_stats, vector_state_stats, write_dataset

@@ -19,7 +19,7 @@ import sys
 from pathlib import Path
 from typing import Sequence
 
-from envs.language import KINDS, SPLITS, Pool, PoolError, load_pool
+from envs.pools import KINDS, SPLITS, Pool, PoolError, load_pool
 
 # The paper's Appendix Table: (hindsight templates, foresight templates, sentences per template).
 PAPER_TABLE = {

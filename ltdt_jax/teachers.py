@@ -36,7 +36,7 @@ from typing import Any, Mapping, Protocol, Sequence
 import numpy as np
 
 from envs.base import EnvSpec, Feedback
-from envs.language import SETTINGS, Pool, load_pool, realise
+from envs.pools import SETTINGS, Pool, load_pool, realise
 from ltdt_jax.embedding import default_cache_dir
 from ltdt_jax.errors import TeacherError
 from ltdt_jax.llm import Answer, ChatClient, ReplyCache, ReplyRefused, SentenceRules, parse_reply
@@ -590,7 +590,7 @@ def make_teacher(
 
     ``pool`` is the paraphrase pool to word feedback from (its test split); None loads
     ``spec.pool_path``, and a path loads a user's own pool file instead. Options:
-    ``aligned``: ``setting=`` (one of ``envs.language.SETTINGS``); ``frequency``: ``p=``;
+    ``aligned``: ``setting=`` (one of ``envs.pools.SETTINGS``); ``frequency``: ``p=``;
     ``simulated-human`` and ``llm``: see their classes.
     """
     if name not in TEACHERS:

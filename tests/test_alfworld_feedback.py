@@ -6,7 +6,7 @@ import pytest
 from envs.alfworld import POOL_PATH, SPEC, feedback, pool_source
 from envs.alfworld.feedback import FORESIGHT_KEYS, HINDSIGHT_KEYS, disturb, foresight, hindsight
 from envs.base import Feedback
-from envs.language import load_pool, realise
+from envs.pools import load_pool, realise
 
 ADMISSIBLE = ["go to bed 1", "go to drawer 1", "go to sidetable 1", "inventory", "look"]
 EXPERT = "go to sidetable 1"

@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from benchmarks.voice_distance import ENVS, SLOT_VALUES, fill
-from envs.language import load_pool
+from envs.pools import load_pool
 from envs.voice import SLOT_TOKEN, check_eval_pool, normalise, overlaps, pool_sentences
 from experiments.common import UsageError
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from envs.homegrid import SPEC
-from envs.homegrid.behaviour import (
+from envs.homegrid.perturbed import (
     MISTAKE_KINDS, MistakeNotApplicable, PerturbedExpert, inject_mistake, mistake_kind, mistake_steps,
 )
 from envs.homegrid.env import HomeGridEnv

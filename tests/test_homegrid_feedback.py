@@ -10,7 +10,7 @@ from envs.homegrid.feedback import FORESIGHT_KEYS, FREE_SPOT, HINDSIGHT_KEYS, di
 from envs.homegrid.world import (
     DOWN, DROP, GET, GRASP, LEFT, LIFT, PEDAL, PICKUP, RIGHT, UP, BinSpec, Layout, Task,
 )
-from envs.language import SETTINGS, load_pool, realise
+from envs.pools import SETTINGS, load_pool, realise
 
 # A corner of the kitchen (x right, y down):   (1,9) is a bin cell, (0,y) is wall,
 # (3,6) is the stove, row 10 the countertop; the agent mostly stands at (3,7).

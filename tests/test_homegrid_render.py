@@ -3,7 +3,7 @@ own 96x96x3 rendering of the agent's view."""
 import numpy as np
 import pytest
 
-from envs.homegrid.behaviour import PerturbedExpert
+from envs.homegrid.perturbed import PerturbedExpert
 from envs.homegrid.env import HomeGridEnv
 from envs.homegrid.render import IMAGE_SHAPE, render_view, sprite_atlas
 from envs.homegrid.tiles import FLOOR_KINDS, NUM_TILES, TILES, VOID, WALL

@@ -9,7 +9,8 @@ import pytest
 from envs.messenger import SPEC, engine
 from envs.messenger.engine import AVATAR, ENEMY, GOAL, MESSAGE, MessengerConfig, custom_state
 from envs.messenger.env import MessengerBatch
-from envs.messenger.expert import PerturbedExpert, expert_action, plan, step_costs
+from envs.messenger.expert import expert_action, plan, step_costs
+from envs.messenger.perturbed import PerturbedExpert
 
 
 def dijkstra_cost(start, target, enemies):

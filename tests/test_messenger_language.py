@@ -1,12 +1,12 @@
 """Messenger's language: the paraphrase pool, the hindsight/foresight rules on hand-made scenes,
-the disturbed-feedback rule, realisation through ``envs.language``, and the manual bank."""
+the disturbed-feedback rule, realisation through ``envs.pools``, and the manual bank."""
 import string
 
 import numpy as np
 import pytest
 
 from envs.base import Feedback
-from envs.language import SETTINGS, load_pool, realise
+from envs.pools import SETTINGS, load_pool, realise
 from envs.messenger import SPEC, engine
 from envs.messenger.engine import (
     AVATAR, DECOY_GOAL, DOWN, ENEMY, GOAL, LEFT, MESSAGE, RIGHT, STAY, UP, MessengerConfig,

@@ -6,7 +6,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from envs.base import EnvSpec, Feedback
-from envs.language import load_pool, realise
+from envs.pools import load_pool, realise
 from envs.metaworld import GYM_IDS, SPEC, SPECS, make_spec
 from envs.metaworld import feedback as F
 from envs.metaworld import tasks as T

@@ -5,7 +5,7 @@ import pytest
 
 from envs.metaworld import feedback as F
 from envs.metaworld import tasks as T
-from envs.metaworld.behaviour import (
+from envs.metaworld.perturbed import (
     DATA_DISTURBANCES, EVAL_DISTURBANCES, NO_DISTURBANCES, DisturbedExpert, make_behaviour,
 )
 from envs.metaworld.env import MetaWorldMacroEnv

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from envs.base import Feedback
-from envs.language import load_pool, realise
+from envs.pools import load_pool, realise
 from envs.metaworld import SPEC
 from envs.metaworld import feedback as F
 from envs.metaworld import tasks as T

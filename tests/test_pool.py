@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from envs.base import Feedback
-from envs.language import PoolError, SETTINGS, join_parts, load_pool, parse_pool, realise, split_bounds
+from envs.pools import PoolError, SETTINGS, join_parts, load_pool, parse_pool, realise, split_bounds
 from ltdt_jax import language as language_cli
 
 # A small pool of our own: 20 paraphrases per template, built from openers x bodies.

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from envs.base import EnvSpec, Feedback
-from envs.language import SETTINGS, load_pool, realise
+from envs.pools import SETTINGS, load_pool, realise
 from envs.registry import get_spec
 from ltdt_jax.errors import TeacherError
 from ltdt_jax.llm import ReplyRefused, parse_reply

@@ -3,9 +3,11 @@ import numpy as np
 import pytest
 
 from envs.base import Feedback
-from envs.language import load_pool
+from envs.pools import load_pool
 from envs.registry import get_spec
-from envs.toy.env import ToyBehaviour, ToyEnv, disturb, expert_action
+from envs.toy.env import ToyEnv
+from envs.toy.feedback import disturb
+from envs.toy.perturbed import ToyBehaviour
 
 
 def test_reset_is_reproducible_and_the_goal_is_hidden():

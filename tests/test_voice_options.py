@@ -12,7 +12,7 @@ import pytest
 
 import experiments.common as common
 from envs.augment import JOINS, add_word_noise, misspell, mix_parts, restyle, styled_pool
-from envs.language import load_pool
+from envs.pools import load_pool
 from envs.registry import get_spec
 from envs.voice import default_eval_voice_path, overlaps, pool_sentences
 from experiments import rq1

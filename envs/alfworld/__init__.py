@@ -19,7 +19,7 @@ from envs.alfworld import codec, feedback
 from envs.alfworld.codec import ACTION_HEADS, decode_action, encode_command, encode_commands
 from envs.alfworld.data import PAPER_TASK_TYPES, TASK_TYPES
 from envs.alfworld.env import DEFAULT_STATE_FLAGS, MAX_EPISODE_STEPS, STATE_FLAGS, AlfworldEnv
-from envs.alfworld.policy import PerturbedExpert, make_behaviour
+from envs.alfworld.perturbed import PerturbedExpert, make_behaviour
 from envs.base import EnvSpec, Feedback, TaskSet
 
 GYM_ID = "ltdt/ALFWorld-v0"  # registered by ``import envs``; its observation carries the text

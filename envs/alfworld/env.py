@@ -26,7 +26,6 @@ from __future__ import annotations
 import contextlib
 import json
 import os
-import random
 import re
 import string
 import sys
@@ -37,9 +36,11 @@ import gymnasium
 import numpy as np
 
 from envs.alfworld import codec, data, feedback, speedups
+from envs.alfworld.expert import HandCodedExpert
 from envs.base import Feedback
 
 MAX_EPISODE_STEPS = 100  # the paper's setting (LLF-ALFWorld's horizon)
+EXPERT_MAX_STEPS = 10 * MAX_EPISODE_STEPS  # the hand-coded expert's own step budget
 
 # Task-progress flags the state may hold, each 0/1 from the admissible commands and the game facts.
 # The first three are the official code's state ("object found, tool found, place found"): the key
@@ -79,50 +80,6 @@ def _keep_argv():
         sys.argv[:] = saved
 
 
-class _Expert:
-    """ALFWorld's hand-coded TextWorld expert, driven one step at a time.
-
-    It keeps its own picture of the world and is told every command actually taken, so after a
-    perturbed step it plans from where the agent really is. Its random choices (which of several
-    matching objects to take, how to get unstuck) come from its own seeded ``random.Random``,
-    swapped into the alfworld module for the length of each call (the module uses the global one).
-    Where it proposes a command the game does not admit, it says "look", as ALFWorld's wrapper does.
-    """
-
-    def __init__(self, game_file: Path, seed: int):
-        from alfworld.agents.expert import HandCodedTWAgent
-
-        self._agent = HandCodedTWAgent(max_steps=10 * MAX_EPISODE_STEPS)
-        self._agent.reset(str(game_file))
-        self._random = random.Random(seed)
-        self.failed = False
-
-    def _call(self, method, *args):
-        import alfworld.agents.expert.handcoded_expert as module
-
-        saved, module.random = module.random, self._random
-        try:
-            return method(*args)
-        finally:
-            module.random = saved
-
-    def first(self, state) -> str:
-        self._call(self._agent.observe, state["feedback"])
-        return _fallback(state["admissible_commands"])  # ALFWorld's expert always opens with "look"
-
-    def next(self, state, last_command: str) -> str:
-        from alfworld.agents.expert import HandCodedAgentFailed, HandCodedAgentTimeout
-
-        try:
-            command = self._call(self._agent.act, state, 0, state["won"], last_command)
-        except (HandCodedAgentFailed, HandCodedAgentTimeout, IndexError, KeyError):
-            # The heuristics ran out of sub-goals or looked up a receptacle they never saw.
-            self.failed, command = True, None
-        if command not in state["admissible_commands"]:
-            command = _fallback(state["admissible_commands"])
-        return command
-
-
 # TextWorld environments of closed AlfworldEnvs, for the next ones to reuse. Each textworld PDDL
 # environment loads its own copy of fast-downward's 33 MB shared library (from a temporary file it
 # then deletes) and nothing ever unloads it (``dlclose`` of it crashes at exit), so every
@@ -159,10 +116,6 @@ def _close_game_files() -> None:
 
     load.closes_game_files = True
     PddlEnv.load = load
-
-
-def _fallback(admissible: Sequence[str]) -> str:
-    return "look" if "look" in admissible else admissible[0]
 
 
 class AlfworldEnv(gymnasium.Env):
@@ -313,7 +266,7 @@ class AlfworldEnv(gymnasium.Env):
         """Play the loaded game with the expert alone; (won, steps)."""
         with _keep_argv():
             state = self._textworld.reset()
-        expert = _Expert(playable, seed)
+        expert = HandCodedExpert(playable, seed, EXPERT_MAX_STEPS)
         command = expert.first(state)
         for step in range(1, self.max_episode_steps + 1):
             state, _, _ = self._textworld.step(command)
@@ -358,7 +311,7 @@ class AlfworldEnv(gymnasium.Env):
 
         with _keep_argv():
             self._state = self._textworld.reset()
-        self._expert = _Expert(playable, episode_seed)
+        self._expert = HandCodedExpert(playable, episode_seed, EXPERT_MAX_STEPS)
         self._np_random_feedback = np.random.default_rng(episode_seed)
         self._t = 0
         self._episode_active = True

@@ -2,7 +2,7 @@
 
 Each template has 50 hand-written core sentences; each core appears in 5 framings ("Looking back:
 ...", "... Keep that in mind."), giving 250 paraphrases. They are listed core by core, so the fixed
-80/10/10 split of ``envs.language`` gives the train part cores 1-40, validation cores 41-45 and test
+80/10/10 split of ``envs.pools`` gives the train part cores 1-40, validation cores 41-45 and test
 cores 46-50: an agent is evaluated on core wordings it never saw in training.
 
     python -m envs.alfworld.pool_source          # rewrite pool.json
@@ -485,7 +485,7 @@ TEMPLATES: dict[str, dict] = {
 
 
 def build_pool() -> dict:
-    """The pool as a JSON object in the ``envs.language`` format."""
+    """The pool as a JSON object in the ``envs.pools`` format."""
     templates = {}
     for key, entry in TEMPLATES.items():
         frames = HINDSIGHT_FRAMES if entry["kind"] == "hindsight" else FORESIGHT_FRAMES

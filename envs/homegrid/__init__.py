@@ -2,14 +2,14 @@
 
 ``SPEC`` describes it to the rest of the project; ``HomeGridEnv`` is also registered with
 gymnasium as ``ltdt/HomeGrid-v0``. Images: ``envs.homegrid.render.sprite_atlas()`` and
-``render_view``. The hindsight study: ``envs.homegrid.behaviour.inject_mistake``.
+``render_view``. The hindsight study: ``envs.homegrid.perturbed.inject_mistake``.
 """
 from __future__ import annotations
 
 from pathlib import Path
 
 from envs.base import EnvSpec, TaskSet
-from envs.homegrid.behaviour import make_behaviour
+from envs.homegrid.perturbed import make_behaviour
 from envs.homegrid.env import MAX_EPISODE_STEPS, HomeGridEnv
 from envs.homegrid.feedback import disturb
 from envs.homegrid.tiles import VIEW_SHAPE

@@ -11,7 +11,7 @@ import numpy as np
 from envs.base import EnvSpec, TaskSet
 from envs.messenger.engine import NUM_ACTIONS, STATE_SIZE, MessengerConfig
 from envs.messenger.env import ACTION_DESCRIPTION, ENV_ID, MessengerBatch, MessengerEnv, make_env
-from envs.messenger.expert import PerturbedExpert, make_behaviour
+from envs.messenger.perturbed import PerturbedExpert, make_behaviour
 from envs.messenger.feedback import disturb
 
 POOL_PATH = Path(__file__).with_name("pool.json")

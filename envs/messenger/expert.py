@@ -1,25 +1,17 @@
-"""The Messenger expert (A* with an enemy-proximity cost) and the sub-optimal behaviour policy.
+"""The Messenger expert: A* with an enemy-proximity cost (the perturbed expert is in ``perturbed.py``).
 
 The expert replans from the current cells at every step (env_rules A.11): it searches the 10x10
 grid with 4-neighbour moves for the cheapest path to the target (the message, then the goal),
 where entering a cell costs 1 plus a penalty that grows as the cell nears an enemy (the enemy, the
 decoys, and the goal while the message is not held). It does not predict NPC motion. Its first
 step is the action.
-
-The behaviour policy that collects the training data is the expert with bursts of random actions
-(the official code's scheme): in each chunk, with probability 0.4 and at most 5 times per episode,
-take 2 uniformly random actions followed by 6 expert steps; otherwise take 3 expert steps. That
-perturbs about 10-20% of the steps of a trajectory (Algorithm 1 of the paper).
 """
 from __future__ import annotations
 
 import heapq
 import math
-from typing import Any, Mapping
 
-import numpy as np
-
-from envs.messenger.engine import DOWN, GRID, LEFT, NUM_ACTIONS, RIGHT, STAY, UP, Scene
+from envs.messenger.engine import DOWN, GRID, LEFT, RIGHT, STAY, UP, Scene
 
 # Entering a cell costs 1 + a penalty by the Euclidean distance e (cells) to the nearest enemy.
 PENALTY_ON_ENEMY = 1e6       # e == 0
@@ -103,58 +95,3 @@ def expert_action(scene: Scene) -> int | None:
         return None
     path = plan(scene.avatar, scene.cells[scene.target], [scene.cells[s] for s in scene.dangers])
     return path[0] if path else STAY
-
-
-class PerturbedExpert:
-    """The data-collection agent: the expert, with bursts of uniformly random actions.
-
-    Each chunk of steps is either a burst (with ``burst_probability``, at most ``max_bursts``
-    times per episode): ``burst_length`` random actions (stay included) then ``recovery_steps``
-    expert steps; or ``chunk_steps`` expert steps. The defaults are the official code's and
-    perturb about 10-20% of the steps; raise ``burst_probability`` or ``burst_length`` for more.
-    ``perturbed`` tells whether the last action came from a burst. (The official code also stops
-    after 20 chunks; with at least 3 steps a chunk, that lies beyond the 50-step cap, so we drop it.)
-    """
-
-    def __init__(self, burst_probability: float = 0.4, burst_length: int = 2,
-                 recovery_steps: int = 6, chunk_steps: int = 3, max_bursts: int = 5):
-        if not 0.0 <= burst_probability <= 1.0:
-            raise ValueError(f"burst_probability={burst_probability!r}: use a probability in [0, 1]")
-        for name, value, low in (("burst_length", burst_length, 1), ("recovery_steps", recovery_steps, 0),
-                                 ("chunk_steps", chunk_steps, 1), ("max_bursts", max_bursts, 0)):
-            if not isinstance(value, (int, np.integer)) or value < low:
-                raise ValueError(f"{name}={value!r}: use an int >= {low}")
-        self.burst_probability = burst_probability
-        self.burst_length = int(burst_length)
-        self.recovery_steps = int(recovery_steps)
-        self.chunk_steps = int(chunk_steps)
-        self.max_bursts = int(max_bursts)
-        self.perturbed = False
-        self._plan: list[bool] = []  # the rest of the current chunk: True = a random step
-        self._bursts = 0
-
-    def reset(self, rng: np.random.Generator) -> None:
-        self.perturbed = False
-        self._plan = []
-        self._bursts = 0
-
-    def act(self, env: Any, info: Mapping[str, Any], rng: np.random.Generator) -> int:
-        if not self._plan:
-            if self._bursts < self.max_bursts and rng.random() < self.burst_probability:
-                self._bursts += 1
-                self._plan = [True] * self.burst_length + [False] * self.recovery_steps
-            else:
-                self._plan = [False] * self.chunk_steps
-        self.perturbed = self._plan.pop(0)
-        if self.perturbed:
-            return int(rng.integers(NUM_ACTIONS))
-        action = info["expert_action"]
-        if action is None:
-            raise ValueError("info['expert_action'] is None: the episode has ended; reset the env "
-                             "before asking the behaviour policy for an action")
-        return int(action)
-
-
-def make_behaviour(**kwargs) -> PerturbedExpert:
-    """``SPEC.make_behaviour``: a ``PerturbedExpert`` with the given settings."""
-    return PerturbedExpert(**kwargs)

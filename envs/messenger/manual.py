@@ -6,7 +6,7 @@ without it (``unknown``). The sentence bank below is ours (the original's crowd-
 not used): 10 sentence patterns per (role, movement) with an ``{entity}`` slot, filled with one of
 a few names per entity, so every (entity, role, movement) has several wordings. The patterns of
 each (role, movement) are split 80/10/10 into train / validation / test parts by index, like the
-feedback pools (``envs.language.split_bounds``).
+feedback pools (``envs.pools.split_bounds``).
 
 Assembly (env_rules A.9), with the task-order sentence in front:
 * stage 3, ``ltdt`` (the paper's code): enemy, message, goal, then the message's and the goal's
@@ -22,7 +22,7 @@ from typing import Mapping, Sequence
 
 import numpy as np
 
-from envs.language import DEFAULT_SPLIT, split_bounds
+from envs.pools import DEFAULT_SPLIT, split_bounds
 from envs.messenger.engine import MOVEMENT_NAMES
 
 ROLES = ("enemy", "message", "goal")

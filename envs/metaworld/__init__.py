@@ -1,6 +1,6 @@
 """MetaWorld (assembly for RQ1 and RQ2 pre-training, hammer for RQ2 adaptation) behind the
 macro-action layer of the official LTDT code; see ``env.py`` for the environment, ``expert.py``
-for the recovering expert, ``behaviour.py`` for the disturbances and ``feedback.py`` for the
+for the recovering expert, ``perturbed.py`` for the disturbances and ``feedback.py`` for the
 language rules.
 
 ``SPEC`` (what ``envs.registry.get_spec("metaworld")`` returns) is assembly-based; its task sets
@@ -19,7 +19,7 @@ from pathlib import Path
 
 from envs.base import EnvSpec, TaskSet
 from envs.metaworld import tasks as _tasks
-from envs.metaworld.behaviour import make_behaviour
+from envs.metaworld.perturbed import make_behaviour
 from envs.metaworld.env import FULL_OBS_DIM, REWARDS, STATE_DIM, MetaWorldMacroEnv
 from envs.metaworld.feedback import disturb
 

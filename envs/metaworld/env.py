@@ -24,7 +24,7 @@ from typing import Any
 import gymnasium
 import numpy as np
 
-from envs.metaworld import behaviour as B
+from envs.metaworld import perturbed as B
 from envs.metaworld import expert as E
 from envs.metaworld import feedback as F
 from envs.metaworld import tasks as T

@@ -1,30 +1,18 @@
-"""The toy hidden-goal grid world, its exact expert, its perturbed agent and its language rules."""
+"""The toy hidden-goal grid world (its expert, perturbed agent and language rules are beside it)."""
 from __future__ import annotations
 
-from pathlib import Path
 from typing import Any, Mapping
 
 import gymnasium as gym
 import numpy as np
 
-from envs.base import EnvSpec, Feedback, TaskSet
+from envs.base import Feedback
+from envs.toy.expert import ACTIONS, MOVES, expert_action
+from envs.toy.feedback import foresight, hindsight
 
 SIZE = 7
 MAX_STEPS = 10
-ACTIONS = ("up", "down", "left", "right")
-MOVES = np.array([(-1, 0), (1, 0), (0, -1), (0, 1)])
-OPPOSITE = {"up": "down", "down": "up", "left": "right", "right": "left"}
 TASK = "Find the hidden goal square."
-
-
-def expert_action(agent: np.ndarray, goal: np.ndarray) -> int:
-    """A shortest-path move: close the larger gap first (rows on a tie)."""
-    d_row, d_col = goal - agent
-    if d_row == 0 and d_col == 0:
-        return 0
-    if abs(d_row) >= abs(d_col):
-        return 0 if d_row < 0 else 1
-    return 2 if d_col < 0 else 3
 
 
 class ToyEnv(gym.Env):
@@ -39,12 +27,11 @@ class ToyEnv(gym.Env):
         self.observation_space = gym.spaces.Box(0, size - 1, (2,), np.float32)
         self.action_space = gym.spaces.Discrete(len(ACTIONS))
 
-    def _info(self, hindsight: Feedback | None) -> dict[str, Any]:
+    def _info(self, said: Feedback | None) -> dict[str, Any]:
         done = bool((self.agent == self.goal).all())
         expert = None if done else expert_action(self.agent, self.goal)
-        foresight = None if expert is None else Feedback("move", {"direction": ACTIONS[expert]})
         return {
-            "task": TASK, "expert_action": expert, "hindsight": hindsight, "foresight": foresight,
+            "task": TASK, "expert_action": expert, "hindsight": said, "foresight": foresight(expert),
             "success": done, "summary": f"agent at {tuple(self.agent)}, goal at {tuple(self.goal)}",
         }
 
@@ -69,11 +56,7 @@ class ToyEnv(gym.Env):
         self.agent = np.clip(self.agent + MOVES[action], 0, self.size - 1)
         self.t += 1
         after = np.abs(self.goal - self.agent).sum()
-        if action == expert or after < before:
-            hindsight = Feedback("closer", {"direction": ACTIONS[action]})
-        else:
-            hindsight = Feedback("away", {"direction": ACTIONS[action]})
-        info = self._info(hindsight)
+        info = self._info(hindsight(action, expert, closer=after < before))
         reward = 1.0 if info["success"] else 0.0
         return self.agent.astype(np.float32), reward, info["success"], self.t >= self.max_steps, info
 
@@ -88,47 +71,3 @@ class ToyEnv(gym.Env):
 
     def action_text(self, action) -> str:
         return ACTIONS[int(np.asarray(action).reshape(-1)[0])]
-
-
-class ToyBehaviour:
-    """The expert, except that with probability ``noise`` a step takes a random other action."""
-
-    def __init__(self, noise: float = 0.15):
-        if not 0 <= noise <= 1:
-            raise ValueError(f"noise must be in [0, 1], got {noise}")
-        self.noise = noise
-        self.perturbed = False
-
-    def reset(self, rng: np.random.Generator) -> None:
-        self.perturbed = False
-
-    def act(self, env, info, rng: np.random.Generator) -> int:
-        expert = info["expert_action"]
-        self.perturbed = bool(rng.random() < self.noise)
-        if self.perturbed:
-            return int(rng.choice([a for a in range(len(ACTIONS)) if a != expert]))
-        return int(expert)
-
-
-def disturb(feedback: Feedback, rng: np.random.Generator) -> Feedback:
-    """Disturbed feedback: praise and criticism swapped, a wrong direction named."""
-    wrong = str(rng.choice([d for d in ACTIONS if d != feedback.slots["direction"]]))
-    key = {"closer": "away", "away": "closer"}.get(feedback.key, feedback.key)
-    return Feedback(key, {"direction": wrong})
-
-
-SPEC = EnvSpec(
-    name="toy",
-    make_env=ToyEnv,
-    make_behaviour=ToyBehaviour,
-    pool_path=Path(__file__).with_name("pool.json"),
-    disturb=disturb,
-    action_heads=(len(ACTIONS),),
-    state_shape=(2,),
-    state_dtype="float32",
-    max_episode_steps=MAX_STEPS,
-    return_scale=1.0,
-    target_return=1.0,
-    tasks={name: TaskSet(name) for name in ("rq1", "rq2_pretrain", "rq2_adapt")},
-    action_description="0 up, 1 down, 2 left, 3 right (one grid cell; walls stop the move)",
-)
