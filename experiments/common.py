@@ -37,7 +37,7 @@ import numpy as np
 from envs.registry import KNOWN_ENVS, get_spec
 from ltdt_jax import tblog
 from ltdt_jax.data import json_default
-from ltdt_jax.embedding import default_cache_dir
+from ltdt_jax.embedding_cache import default_cache_dir
 from ltdt_jax.errors import disk_full
 
 PRESETS = ("smoke", "medium", "paper")

@@ -1,7 +1,7 @@
 """JAX's persistent compilation cache, on by default in every experiment command (a warm start).
 
 A second run of a command loads its compiled train chunks and policies from disk instead of
-compiling them again; the sentence cache (``ltdt_jax.embedding``) already does the same for the
+compiling them again; the sentence cache (``ltdt_jax.embedding_cache``) already does the same for the
 embeddings. The folder is ``$JAX_COMPILATION_CACHE_DIR`` (or any ``jax_compilation_cache_dir``
 set before) when there is one, else ``default_cache_dir() / "xla"`` (``$LTDT_CACHE_DIR/xla`` or
 ``~/.cache/ltdt_jax/xla``). Call ``setup`` before the first jit.
@@ -31,7 +31,7 @@ import jax
 from jax._src import compilation_cache as jax_cache  # get_file_cache: where JAX makes its file cache
 from jax._src.compilation_cache_interface import CacheInterface
 
-from ltdt_jax.embedding import default_cache_dir
+from ltdt_jax.embedding_cache import default_cache_dir
 from ltdt_jax.errors import RunError, disk_full
 
 DIGEST_SUFFIX = "-sha256"

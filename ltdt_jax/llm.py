@@ -35,7 +35,7 @@ import urllib.parse
 from pathlib import Path
 from typing import Iterable, Mapping
 
-from ltdt_jax.embedding import open_sqlite
+from ltdt_jax.embedding_cache import open_sqlite
 from ltdt_jax.errors import TeacherError
 
 MAX_PAYLOAD_BYTES = 1 << 20  # a chat completion of a 100-token reply is under 2 KB

@@ -37,7 +37,7 @@ import numpy as np
 
 from envs.base import EnvSpec, Feedback
 from envs.language import SETTINGS, Pool, load_pool, realise
-from ltdt_jax.embedding import default_cache_dir
+from ltdt_jax.embedding_cache import default_cache_dir
 from ltdt_jax.errors import TeacherError
 from ltdt_jax.llm import Answer, ChatClient, ReplyCache, ReplyRefused, SentenceRules, parse_reply
 

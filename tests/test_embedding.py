@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from ltdt_jax.embedding import (DEFAULT_MODEL, EmbeddingCache, EmbeddingCacheError, SentenceEncoder, default_cache_dir,
-                             resolve_model)
+from ltdt_jax.embedding import DEFAULT_MODEL, SentenceEncoder, resolve_model
+from ltdt_jax.embedding_cache import EmbeddingCache, EmbeddingCacheError, default_cache_dir
 
 
 class FakeModel:
@@ -151,7 +151,7 @@ _WRITER = textwrap.dedent(
     """
     import sys
     import numpy as np
-    from ltdt_jax.embedding import EmbeddingCache
+    from ltdt_jax.embedding_cache import EmbeddingCache
     cache = EmbeddingCache(sys.argv[1])
     start = int(sys.argv[2])
     for batch in range(40):  # overlapping ranges: both processes write sentences 100..199
