@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Sequence
 
 from experiments.common import UsageError, digest, file_digest
+from ltdt_jax import minari_import
 
 
 def check_names(names: Sequence[str], env: str) -> None:
@@ -22,12 +23,10 @@ def check_names(names: Sequence[str], env: str) -> None:
         import minari  # noqa: F401
     except ImportError:
         raise UsageError("--from-minari needs the minari package: pip install -e '.[minari]'") from None
-    from ltdt_jax import minari_io
-
     held = []
     for name in names:
         try:
-            held.append(minari_io.describe(name))
+            held.append(minari_import.describe(name))
         except (FileNotFoundError, ValueError) as err:
             raise UsageError(f"--from-minari {name}: {err}") from None
     wrong = [f"{h['id']} ({h['env']})" for h in held if h["env"] != env]
@@ -37,10 +36,9 @@ def check_names(names: Sequence[str], env: str) -> None:
 
 def datasets(ctx, task_set: str, num: int, settings: Sequence[str]) -> dict[str, Path]:
     """What ``Context.datasets`` returns, read from the Minari datasets of ``--from-minari``."""
-    from ltdt_jax import minari_io
     from ltdt_jax.data import load_dataset, write_dataset
 
-    held = [minari_io.describe(name) for name in ctx.args.from_minari]  # checked by check_names
+    held = [minari_import.describe(name) for name in ctx.args.from_minari]  # checked by check_names
     out = {}
     for setting in settings:
         # As generation does, --train-silence applies to every setting but no language.
@@ -62,7 +60,7 @@ def datasets(ctx, task_set: str, num: int, settings: Sequence[str]) -> dict[str,
         path = ctx.data_root / f"minari-{source['id'].replace('/', '_')}-n{n}-{key}" / setting
         if not (path / "meta.json").is_file() and not ctx.other_process_writes():
             ctx.log(f"reading {n} episodes of the Minari dataset {source['id']} into {path}")
-            write_dataset(minari_io.from_minari(source["id"], ctx.encoder, num=n, atlas=ctx.atlas()), path,
+            write_dataset(minari_import.from_minari(source["id"], ctx.encoder, num=n, atlas=ctx.atlas()), path,
                           overwrite=True)
         ctx.sync_processes(f"minari {path.parent.name}", written=[path / "meta.json"])
         load_dataset(path, verify_checksums=False)  # fail early on a damaged cache

@@ -20,7 +20,8 @@ model, generator configuration and seeds, expert lengths where known, the schema
 shape, dtype and SHA-256 of every array. ``load_dataset`` checks all of them and raises a
 ``DatasetError`` that names the file, the field and what is wrong.
 
-A dataset can be exported as a Minari dataset (``ltdt_jax.minari_io``; needs the ``minari`` extra):
+A dataset can be exported as a Minari dataset (``ltdt_jax.minari_export``, with the command
+``ltdt_jax.minari_io``; needs the ``minari`` extra):
 
     python -m ltdt_jax.minari_io export runs/rq1-toy-smoke/data/<key>/pool_hf --minari ltdt/toy-pool_hf-v0
 """
@@ -333,5 +334,6 @@ def stats_dict(dataset: Dataset, atlas: np.ndarray | None = None, normalise: boo
 
 if __name__ == "__main__":
     # ``python -m ltdt_jax.data export DATASET_DIR --minari NAME``, the Minari export's first home, runs
-    # ``python -m ltdt_jax.minari_io`` with the same arguments (that module imports this one).
+    # the command ``python -m ltdt_jax.minari_io`` with the same arguments, by name: that command imports
+    # this module, which as a library never imports it back.
     runpy.run_module("ltdt_jax.minari_io", run_name="__main__", alter_sys=True)

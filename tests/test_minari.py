@@ -12,7 +12,7 @@ minari = pytest.importorskip("minari")
 
 from conftest import random_dataset  # noqa: E402
 from ltdt_jax import data as D  # noqa: E402
-from ltdt_jax import minari_io  # noqa: E402
+from ltdt_jax import minari_export, minari_import, minari_io  # noqa: E402
 from ltdt_jax.config import ModelConfig, TrainConfig  # noqa: E402
 from ltdt_jax.generate import collect, write_language_datasets  # noqa: E402
 
@@ -70,7 +70,7 @@ def test_export_is_a_minari_dataset_with_text_in_its_observations(toy_dataset, m
         assert set(obs["task"]) == {original.tasks[original.task_ids[i]]}
         assert episode.terminations[-1] == (original.rewards[i, L - 1] != 0) != episode.truncations[-1]
         assert loaded.observation_space.contains({k: v[0] for k, v in obs.items()})
-    assert minari_io.minari_meta(loaded)["language_setting"] == "pool_hf"
+    assert minari_import.minari_meta(loaded)["language_setting"] == "pool_hf"
     with pytest.raises(SystemExit) as exit:  # and the first one is kept
         minari_io.main(["export", str(toy_dataset), "--minari", NAME])
     assert exit.value.code == 2 and "already exists" in capsys.readouterr().err
@@ -80,13 +80,13 @@ def test_export_is_a_minari_dataset_with_text_in_its_observations(toy_dataset, m
 def test_round_trip_gives_the_same_data_and_the_same_agent(toy_dataset, encoder, tmp_path):
     from ltdt_jax.train import train
 
-    minari_io.to_minari(toy_dataset, NAME)
+    minari_export.to_minari(toy_dataset, NAME)
     original = D.load_dataset(toy_dataset)
-    back = minari_io.from_minari(NAME, encoder)
+    back = minari_import.from_minari(NAME, encoder)
     same_data(original, back)
     assert back.meta["source"] == {"minari": NAME, "episodes": 12, "of": 12}
     assert back.meta["trajectory_seeds"] == original.meta["trajectory_seeds"]
-    first = minari_io.from_minari(NAME, encoder, num=5)
+    first = minari_import.from_minari(NAME, encoder, num=5)
     assert first.num_trajectories == 5 and first.meta["trajectory_seeds"] == list(range(5))
 
     model = ModelConfig(state_shape=(2,), action_heads=(4,), lang_dim=encoder.dim, embed_dim=16, n_layers=1,
@@ -116,9 +116,9 @@ def test_text_observations_travel_too(encoder, tmp_path):
     ds.meta = {"env": "alfworld", "task_set": "rq1", "language_setting": "pool_hf", "combine": "join",
                "generator": {"env_kwargs": {"split": "train"}}}
     path = D.write_dataset(ds, tmp_path / "alfworld")
-    loaded = minari_io.to_minari(path, "ltdt/alfworld-test-v0", infos=False, reference_episodes=0)  # random data
+    loaded = minari_export.to_minari(path, "ltdt/alfworld-test-v0", infos=False, reference_episodes=0)  # random data
     assert "observation_text" in loaded.observation_space.spaces
-    back = minari_io.from_minari("ltdt/alfworld-test-v0", encoder)
+    back = minari_import.from_minari("ltdt/alfworld-test-v0", encoder)
     v = ds.valid
     assert [back.sentences[i] for i in back.obs_text_ids[v]] == [ds.sentences[i] for i in ds.obs_text_ids[v]]
     np.testing.assert_array_equal(back.lang_table[back.obs_text_ids][v], ds.lang_table[ds.obs_text_ids][v])
@@ -130,13 +130,13 @@ def test_mean_combined_dataset_is_refused(tmp_path):
     ds.meta = {"env": "toy", "task_set": "rq1", "language_setting": "pool_hf", "combine": "mean"}
     path = D.write_dataset(ds, tmp_path / "mean")
     with pytest.raises(D.DatasetError, match="combine"):
-        minari_io.to_minari(path, "ltdt/mean-v0")
+        minari_export.to_minari(path, "ltdt/mean-v0")
 
 
 def test_from_minari_flag_refuses_bad_names_before_any_work(toy_dataset, tmp_path, capsys):
     from experiments import rq1
 
-    minari_io.to_minari(toy_dataset, NAME)
+    minari_export.to_minari(toy_dataset, NAME)
     base = ["--env", "toy", "--run-dir", str(tmp_path / "run"), "--no-progress"]
     for argv, message in (
         (["--from-minari", "ltdt/nothing-v0"], "not found"),
@@ -159,7 +159,7 @@ def test_experiment_trains_from_a_minari_dataset(toy_dataset, encoder, tmp_path)
 
     from experiments import rq1
 
-    minari_io.to_minari(toy_dataset, NAME)
+    minari_export.to_minari(toy_dataset, NAME)
     run_dir = tmp_path / "run"
     rq1.run(["--env", "toy", "--run-dir", str(run_dir), "--no-progress", "--from-minari", NAME, "--settings",
              "pool_hf", "--train-steps", "20", "--eval-episodes", "2", "--seeds", "0"])
@@ -189,19 +189,19 @@ def test_export_metadata_a_minari_user_reads(toy_dataset, minari_root, tmp_path)
 
     from minari.namespace import get_namespace_metadata
 
-    minari_io.to_minari(toy_dataset, NAME, author="Ada", author_email="ada@example.org")
+    minari_export.to_minari(toy_dataset, NAME, author="Ada", author_email="ada@example.org")
     loaded = minari.load_dataset(NAME)
     meta = loaded.storage.metadata
     assert meta["author"] == {"Ada"} and meta["author_email"] == {"ada@example.org"}
-    assert meta["code_permalink"] and minari_io.git_code_permalink() == meta["code_permalink"]
+    assert meta["code_permalink"] and minari_export.git_code_permalink() == meta["code_permalink"]
     assert meta["ref_min_score"] < meta["ref_max_score"] == 1.0  # the toy expert always reaches the goal
-    assert meta["num_episodes_average_score"] == minari_io.REFERENCE_EPISODES
+    assert meta["num_episodes_average_score"] == minari_export.REFERENCE_EPISODES
     np.testing.assert_allclose(minari.get_normalized_score(loaded, np.array([meta["ref_max_score"]])), [1.0])
     assert "description" in get_namespace_metadata("ltdt")
     stored = json.dumps({k: str(v) for k, v in meta.items()})
     for path in (str(toy_dataset), str(tmp_path), str(minari_root), str(Path.home()), "/work/", "/root/"):
         assert path not in stored, path
-    pool = minari_io.minari_meta(loaded)["pool"]
+    pool = minari_import.minari_meta(loaded)["pool"]
     assert pool["name"] == "pool.json" and len(pool["sha256"]) == 64
 
     original = D.load_dataset(toy_dataset)
@@ -224,12 +224,12 @@ def test_metaworld_evaluation_environment_has_the_disturbances():
 
     meta = {"env": "metaworld", "task_set": "rq1"}
     assert SPEC.eval_task_set("rq1") != "rq1"
-    assert minari_io._eval_env_spec(meta).kwargs["disturbances"] is True
-    assert not minari_io._env_spec_and_spaces(meta)[0].kwargs.get("disturbances")
-    assert minari_io.EVAL_ENV_KWARGS == EVAL_ENV_KWARGS  # the evaluation's own (ALFWorld: held-out games)
+    assert minari_export._eval_env_spec(meta).kwargs["disturbances"] is True
+    assert not minari_export._env_spec_and_spaces(meta)[0].kwargs.get("disturbances")
+    assert minari_export.EVAL_ENV_KWARGS == EVAL_ENV_KWARGS  # the evaluation's own (ALFWorld: held-out games)
     alfworld = {"env": "alfworld", "task_set": "rq1", "generator": {"env_kwargs": {"split": "train"}}}
-    assert minari_io._env_kwargs(alfworld, evaluation=True)["split"] == "eval"
-    assert minari_io._env_kwargs(alfworld)["split"] == "train"
+    assert minari_export._env_kwargs(alfworld, evaluation=True)["split"] == "eval"
+    assert minari_export._env_kwargs(alfworld)["split"] == "train"
 
 
 def _flip_state_bytes(minari_root, episode=0):
@@ -251,10 +251,10 @@ def test_damaged_minari_bytes_are_refused_naming_the_dataset_and_the_fix(toy_dat
                                                                           tmp_path):
     from experiments import rq1
 
-    minari_io.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
+    minari_export.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
     path = _flip_state_bytes(minari_root)
     with pytest.raises(D.DatasetError) as err:
-        minari_io.from_minari(NAME, encoder)
+        minari_import.from_minari(NAME, encoder)
     message = str(err.value)
     assert NAME in message and str(path) in message and "episode 0 does not match the checksum" in message
     assert "python -m ltdt_jax.minari_io export DATASET_DIR --minari ltdt/toy-pool_hf-v0 --overwrite" in message
@@ -269,7 +269,7 @@ def test_damaged_minari_bytes_are_refused_naming_the_dataset_and_the_fix(toy_dat
 def test_damaged_minari_structure_is_refused_in_one_line(toy_dataset, minari_root, capsys, tmp_path):
     from experiments import rq1
 
-    minari_io.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
+    minari_export.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
     (path,) = (minari_root / NAME).rglob("main_data.hdf5")
     with open(path, "r+b") as f:  # the superblock: the file no longer opens
         f.write(b"\0" * 64)
@@ -287,22 +287,22 @@ def test_a_foreign_dataset_without_checksums_is_checked_for_finite_values(toy_da
 
     import h5py
 
-    minari_io.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
+    minari_export.to_minari(toy_dataset, NAME, infos=False, reference_episodes=0)
     meta_file = next((minari_root / NAME).rglob("metadata.json"))
     meta = json.loads(meta_file.read_text())
-    del meta[minari_io.CHECKSUM_KEY], meta[minari_io.META_KEY]  # as a dataset made elsewhere would be
+    del meta[minari_export.CHECKSUM_KEY], meta[minari_export.META_KEY]  # as a dataset made elsewhere would be
     meta_file.write_text(json.dumps(meta))
-    assert minari_io.from_minari(NAME, encoder).num_trajectories == 12  # undamaged: read as before
+    assert minari_import.from_minari(NAME, encoder).num_trajectories == 12  # undamaged: read as before
     (path,) = (minari_root / NAME).rglob("main_data.hdf5")
     with h5py.File(path, "r+") as f:
         f["episode_3/rewards"][1] = np.nan
     with pytest.raises(D.DatasetError, match="episode 3 holds non-finite rewards.*fix or replace the dataset"):
-        minari_io.from_minari(NAME, encoder)
+        minari_import.from_minari(NAME, encoder)
     with h5py.File(path, "r+") as f:
         f["episode_3/rewards"][1] = 0.0
         f["episode_5/actions"][0] = 7
     with pytest.raises(D.DatasetError, match="episode 5 holds actions outside the action space"):
-        minari_io.from_minari(NAME, encoder)
+        minari_import.from_minari(NAME, encoder)
 
 
 def test_from_minari_runs_in_a_directory_of_its_own(tmp_path, monkeypatch):
