@@ -4,7 +4,7 @@
     taskset -c 0 python benchmarks/ab_step.py --preset metaworld --steps 3 --variants flax_dropout,committed
     taskset -c 0 python benchmarks/ab_step.py --preset messenger --size medium --steps 250 --rounds 10
 
-Each variant is the project's train chunk (``ltdt_jax.train``'s ``lax.scan`` of ``--steps`` steps,
+Each variant is the project's train chunk (``ltdt_jax.train_step``'s ``lax.scan`` of ``--steps`` steps,
 window sampling included, one seed) traced and compiled with one change to ``ltdt_jax.model`` in
 place; the compiled chunks then run in rounds, each round calling every variant once (in reverse
 order every other round), so a machine that slows down or speeds up mid-run shifts every variant
@@ -36,7 +36,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from ltdt_jax import model as M  # noqa: E402
-from ltdt_jax import train as T  # noqa: E402
+from ltdt_jax import train_step as T  # noqa: E402
 from ltdt_jax.config import make_configs  # noqa: E402
 
 

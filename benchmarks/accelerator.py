@@ -62,7 +62,7 @@ from benchmarks import torch_ltdt as R  # noqa: E402
 from benchmarks.compare import (LANG_DIM, Setup, SyntheticEnv, alternate, batched_rollout, compile_timed,  # noqa: E402
                                 fmt, timed)
 from benchmarks.train_step import PRESETS, block, flops_of, gpu_peaks, machine_peak, median  # noqa: E402
-from ltdt_jax import train as T  # noqa: E402
+from ltdt_jax import train_step as T  # noqa: E402
 from ltdt_jax.policy import ModelPolicy  # noqa: E402
 
 PARTS = ("devices", "train", "seeds", "rq1", "policy", "capacity")

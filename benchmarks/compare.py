@@ -58,7 +58,7 @@ from benchmarks.train_step import (ENVS, LANG_DIM, PRESETS, block, device_stats,
                                    machine_line, machine_peak, matmul_dtypes, median, peak_for_jax,
                                    preset_configs, synthetic_dataset)
 from ltdt_jax import model as ltdt_model  # noqa: E402
-from ltdt_jax import train as T  # noqa: E402
+from ltdt_jax import train_step as T  # noqa: E402
 from ltdt_jax.policy import ContextBuffer, ModelPolicy  # noqa: E402
 
 SECTIONS = ("train", "loop", "sample", "infer", "eval", "e2e", "seeds", "memory", "rq1")
@@ -177,7 +177,7 @@ class Setup:
 @functools.lru_cache(maxsize=None)
 def fixed_batch_chunk(model_cfg, train_cfg, num_steps: int):
     """jit(scan of ``num_steps`` train steps on one given batch): the step without sampling,
-    the same loss, gradient and optimiser as ``ltdt_jax.train.train_step``."""
+    the same loss, gradient and optimiser as ``ltdt_jax.train_step.train_step``."""
     optimizer = T.make_optimizer(train_cfg)
 
     def chunk(state, batch, stats, key):

@@ -5,7 +5,7 @@
     python benchmarks/profile_step.py --preset metaworld --variant flax_dropout   # ab_step.py's variants
     taskset -c 0 python benchmarks/profile_step.py --preset metaworld --torch      # the PyTorch reference
 
-It compiles the project's own train chunk (``ltdt_jax.train.train_chunk_fn``, one seed,
+It compiles the project's own train chunk (``ltdt_jax.train_step.train_chunk_fn``, one seed,
 ``--steps-per-call`` steps in a ``lax.scan``, window sampling included) for a paper preset on the
 synthetic data of ``train_step.py``, runs it once to warm up, then once under ``jax.profiler``
 with XLA:CPU's per-thunk trace events on (``--xla_cpu_enable_xprof_traceme``). Every executed
@@ -43,7 +43,7 @@ from ab_step import VARIANTS  # noqa: E402
 import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
-from ltdt_jax import train as T  # noqa: E402
+from ltdt_jax import train_step as T  # noqa: E402
 
 PREFIX = "jit(chunk)/while/body/closed_call/"
 

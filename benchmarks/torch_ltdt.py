@@ -252,7 +252,7 @@ def action_loss(cfg: ModelConfig, outputs, batch) -> torch.Tensor:
 
 
 def lr_factor(train_cfg: TrainConfig) -> Callable[[int], float]:
-    """The LambdaLR factor of ``ltdt_jax.train.learning_rate_schedule`` (lr = factor * base)."""
+    """The LambdaLR factor of ``ltdt_jax.train_step.learning_rate_schedule`` (lr = factor * base)."""
     cfg = train_cfg
 
     def factor(step: int) -> float:

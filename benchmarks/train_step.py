@@ -4,7 +4,7 @@
     python benchmarks/train_step.py --quick               # a smoke check, well under a minute
     python benchmarks/train_step.py --presets homegrid --dtypes float32 --calls 10 --json out.json
 
-For each preset it times the project's own training chunk (``ltdt_jax.train.train_chunk_fn``:
+For each preset it times the project's own training chunk (``ltdt_jax.train_step.train_chunk_fn``:
 ``lax.scan`` over ``--steps-per-call`` steps, on-device window sampling included), compiled once
 with ``jax.jit(...).lower(...).compile()`` so the compile time is reported apart; the rate is
 the median over ``--calls`` calls. FLOPs per step come from XLA's ``cost_analysis()`` of a
@@ -41,7 +41,7 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 from ltdt_jax import model as ltdt_model  # noqa: E402
-from ltdt_jax import train as T  # noqa: E402
+from ltdt_jax import train_step as T  # noqa: E402
 from ltdt_jax.config import make_configs  # noqa: E402
 from ltdt_jax.data import Dataset, tile_image_stats, vector_state_stats  # noqa: E402
 

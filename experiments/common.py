@@ -810,7 +810,8 @@ class Context:
 
     def agent(self, name: str, dataset_path: Path, init_from: Path | None = None, adapt: bool = False) -> Path:
         """Train (or resume, or reuse) the agents of all seeds on a dataset; returns the agent dir."""
-        from ltdt_jax.checkpoint import Checkpointer, has_step, load_agent
+        from ltdt_jax.agent import load_agent
+        from ltdt_jax.checkpoint import Checkpointer, has_step
         from ltdt_jax.config import to_dict
         from ltdt_jax.data import DatasetError, content_checksums, load_dataset
         from ltdt_jax.train import train
@@ -883,7 +884,7 @@ class Context:
         the test split of ``eval_pool`` (default: --eval-pool, else the training pool);
         ``env_overrides`` are extra environment keyword arguments (part of the key when given);
         ``step`` evaluates the checkpoint of that train step instead of the last (--eval-every)."""
-        from ltdt_jax.checkpoint import checkpoint_reads_constant_std_as_one, load_agent
+        from ltdt_jax.agent import checkpoint_reads_constant_std_as_one, load_agent
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
         options = resolve_teacher_options(self.args, teacher, teacher_options)

@@ -184,7 +184,7 @@ def next_actions(policy, contexts: dict[str, np.ndarray], chunk: int = POLICY_CH
 
 def score_agent(ctx: Context, agent_dir: Path, setting: str, probes: Sequence[Probe], probe_key: str) -> dict:
     """Each seed's next action at each probe, cached in the run's eval/ folder."""
-    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.agent import load_agent
     from ltdt_jax.evaluate import ModelPolicy
 
     key = digest({"agent": agent_dir.name, "probes": probe_key, "history": ctx.args.history,

@@ -160,7 +160,7 @@ def load_teachable(args):
     ``args.checkpoint`` (an Orbax folder); ``args.env`` None takes the agent's environment."""
     import jax  # here, not at the top: see the module's docstring
 
-    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.agent import load_agent
     from ltdt_jax.evaluate import ModelPolicy
 
     model_cfg, train_cfg, params, stats, meta = load_agent(args.checkpoint)

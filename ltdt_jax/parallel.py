@@ -1,7 +1,7 @@
 """Training on several devices and hosts with ``jax.sharding``.
 
 A device mesh has two axes: ``seeds`` (independent runs) and ``data`` (the window batch of one
-run). The train chunk is the one of ``ltdt_jax.train`` (vmap over seeds of a ``lax.scan`` of
+run). The train chunk is the one of ``ltdt_jax.train_step`` (vmap over seeds of a ``lax.scan`` of
 steps), compiled for the mesh:
 
     mesh = make_mesh("auto", num_seeds=4, batch_size=64)     # all devices
@@ -22,7 +22,7 @@ steps), compiled for the mesh:
   first and then runs the same program with the same inputs; the mesh spans every host's
   devices. ``python -m ltdt_jax.parallel`` (see ``main``) checks such a set-up end to end.
 
-Mode ``none`` is ``ltdt_jax.train.train_chunk_fn`` itself: the single-device path is unchanged.
+Mode ``none`` is ``ltdt_jax.train_step.train_chunk_fn`` itself: the single-device path is unchanged.
 """
 from __future__ import annotations
 
@@ -38,8 +38,9 @@ import jax.numpy as jnp
 import numpy as np
 from jax.sharding import Mesh, NamedSharding, PartitionSpec as P
 
-from ltdt_jax import train as T
+from ltdt_jax import train_step as T
 from ltdt_jax.config import ModelConfig, TrainConfig
+from ltdt_jax.data import Dataset, vector_state_stats
 
 SEEDS, DATA = "seeds", "data"
 MODES = ("none", "data", "seeds", "auto")
@@ -101,7 +102,7 @@ def make_mesh(mode: str, num_seeds: int, batch_size: int, devices: Sequence[Any]
 def train_chunk_fn(model_cfg: ModelConfig, train_cfg: TrainConfig, num_steps: int, mesh: Mesh | None = None):
     """jit(vmap over seeds(scan of ``num_steps`` train steps)) laid out on ``mesh``.
 
-    Takes and returns seed-stacked states like ``ltdt_jax.train.train_chunk_fn``; without a
+    Takes and returns seed-stacked states like ``ltdt_jax.train_step.train_chunk_fn``; without a
     mesh it is that function. Inputs should be placed with ``place`` (states and seeds sharded
     over ``seeds``, data and stats replicated).
     """
@@ -161,8 +162,6 @@ def seeds_per_device(tree) -> dict[str, int]:
 # -- a self-check and a launch example: python -m ltdt_jax.parallel ---------------------------
 
 def _random_dataset(num_traj: int, max_len: int, state_dim: int, num_actions: int, lang_dim: int, seed: int = 0):
-    from ltdt_jax.data import Dataset, vector_state_stats
-
     rng = np.random.default_rng(seed)
     lengths = rng.integers(2, max_len + 1, num_traj)
     valid = np.arange(max_len)[None] < lengths[:, None]

@@ -17,7 +17,7 @@ import numpy as np
 from ltdt_jax import model as ltdt_model
 from ltdt_jax.config import ModelConfig
 from ltdt_jax.errors import PolicyError
-from ltdt_jax.train import seeds_in_sequence
+from ltdt_jax.train_step import seeds_in_sequence
 
 
 def _over_agents(fn):

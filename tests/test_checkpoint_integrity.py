@@ -14,7 +14,9 @@ import pytest
 
 from conftest import random_dataset
 from ltdt_jax import train as T
-from ltdt_jax.checkpoint import FILES_MANIFEST, Checkpointer, load_agent
+from ltdt_jax.agent import load_agent
+from ltdt_jax.checkpoint import FILES_MANIFEST, Checkpointer
+from ltdt_jax.train_step import abstract_train_state
 from ltdt_jax.errors import CheckpointError, PolicyError
 from test_train import MODEL, TRAIN
 
@@ -149,7 +151,7 @@ def test_checksum_mismatch_names_the_array_and_the_folder(trained, tmp_path):
 
 def test_non_finite_parameters_are_refused_naming_agent_and_seed(trained, tmp_path):
     ckpt = Checkpointer(trained / "checkpoints")
-    state, stats, meta = ckpt.restore(T.abstract_train_state(MODEL, TRAIN, 2))
+    state, stats, meta = ckpt.restore(abstract_train_state(MODEL, TRAIN, 2))
     ckpt.close()
     state = jax.tree_util.tree_map(np.array, state)  # writable copies
     leaf = jax.tree_util.tree_leaves(state["params"])[0]

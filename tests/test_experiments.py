@@ -102,7 +102,7 @@ def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
 
 def test_rq2_lines_over_shots_and_adapt_lr_retrains_only_the_adapted_agent(tmp_path, monkeypatch):
     import ltdt_jax.train
-    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.agent import load_agent
 
     out = rq2.run(["--env", "toy", "--run-dir", str(tmp_path), "--shots", "0", "3", "5", "--settings", "none", "pool_hf", *FAST])
     assert_outputs(tmp_path)

@@ -22,7 +22,7 @@ SCRIPT = textwrap.dedent("""
     import jax, jax.numpy as jnp, numpy as np
     sys.path.insert(0, "tests")
     from conftest import random_dataset
-    from ltdt_jax import parallel, train as T
+    from ltdt_jax import parallel, train_step as T
     from ltdt_jax.config import ModelConfig, TrainConfig
 
     assert jax.device_count() == 4, jax.devices()
@@ -168,7 +168,7 @@ TRAIN_SCRIPT = textwrap.dedent("""
     sys.path.insert(0, "tests")
     from conftest import random_dataset
     from ltdt_jax import train as T
-    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.agent import load_agent
     from ltdt_jax.config import ModelConfig, TrainConfig
 
     model = ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1, n_heads=2,

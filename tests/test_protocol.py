@@ -54,7 +54,7 @@ def test_evaluation_episodes_never_reuse_a_training_seed():
 @pytest.mark.parametrize("flag, expected", [([], True), (["--no-disturbances"], False)])
 def test_metaworld_evaluations_use_the_disturbed_task_sets_unless_told_not_to(tmp_path, monkeypatch, flag, expected):
     """Context.evaluation (every experiment's evaluation) builds the environment with disturbances."""
-    import ltdt_jax.checkpoint
+    import ltdt_jax.agent
     import ltdt_jax.evaluate
 
     seen = []
@@ -68,7 +68,7 @@ def test_metaworld_evaluations_use_the_disturbed_task_sets_unless_told_not_to(tm
         return Report()
 
     cfg = type("Cfg", (), {"target_return": 1.0, "return_scale": 1.0, "context_len": 2, "num_steps": 1})()
-    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda d, step=None: (cfg, cfg, None, {}, {"seeds": [0]}))
+    monkeypatch.setattr(ltdt_jax.agent, "load_agent", lambda d, step=None: (cfg, cfg, None, {}, {"seeds": [0]}))
     monkeypatch.setattr(ltdt_jax.evaluate, "ModelPolicy", lambda *a: None)
     monkeypatch.setattr(ltdt_jax.evaluate, "evaluate", fake_evaluate)
     args = rq1.parse(["--env", "metaworld", "--run-dir", str(tmp_path), "--no-progress", *flag])
@@ -217,7 +217,7 @@ def test_part_drop_keeps_one_part_of_a_fraction_p_of_h_f_steps_seeded_and_alike_
 
 def test_train_silence_and_part_drop_runs_reuse_the_no_language_agent_and_state_norm_none_does_not(tmp_path, monkeypatch):
     import ltdt_jax.train
-    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.agent import load_agent
 
     fast = ["--no-progress", "--train-steps", "30", "--eval-episodes", "4", "--trajectories", "30", "--seeds", "0"]
     argv = ["--env", "toy", "--run-dir", str(tmp_path), "--settings", "none", "pool_hf", *fast]

@@ -168,13 +168,13 @@ def rows_of(run_dir):
 
 
 def test_a_copied_run_directory_is_reused_as_it_is(finished_run, tmp_path, record_work, monkeypatch):
-    import ltdt_jax.checkpoint
+    import ltdt_jax.agent
     from experiments import rq1
 
     moved = copy_run(finished_run, tmp_path)
     restored = []
-    real = ltdt_jax.checkpoint.load_agent
-    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda *a, **k: (restored.append(a[0]), real(*a, **k))[1])
+    real = ltdt_jax.agent.load_agent
+    monkeypatch.setattr(ltdt_jax.agent, "load_agent", lambda *a, **k: (restored.append(a[0]), real(*a, **k))[1])
     rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
     assert record_work == [] and restored == []  # a cached evaluation restores no train state
     assert rows_of(moved) == rows_of(finished_run)
@@ -213,11 +213,11 @@ def test_an_evaluation_cached_before_the_constant_std_rule_is_not_reused(finishe
                                                                           monkeypatch):
     """An older checkpoint whose constant feature loads with std 1 (data.stored_std) is evaluated
     again: its cached evaluations divided that feature by 1e-6."""
-    import ltdt_jax.checkpoint
+    import ltdt_jax.agent
     from experiments import rq1
 
     moved = copy_run(finished_run, tmp_path)
-    monkeypatch.setattr(ltdt_jax.checkpoint, "checkpoint_reads_constant_std_as_one", lambda d: "pool_hf" in str(d))
+    monkeypatch.setattr(ltdt_jax.agent, "checkpoint_reads_constant_std_as_one", lambda d: "pool_hf" in str(d))
     rq1.run(["--env", "toy", "--run-dir", str(moved), *SETTINGS, *FAST])
     assert record_work == [("evaluate",)]  # pool H+F's only; no language's cached evaluation is reused
 

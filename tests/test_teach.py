@@ -50,7 +50,7 @@ def test_the_context_is_the_evaluators(toy_agent, encoder):
     """The same agent, episode and sentences through ltdt_jax.evaluate give identical inputs."""
     import jax
 
-    from ltdt_jax.checkpoint import load_agent
+    from ltdt_jax.agent import load_agent
     from ltdt_jax.evaluate import ModelPolicy, evaluate
 
     sentences = ["Head down.", "", "You went the wrong way; go right.", "Good, keep going.", "", "Left now."] * 2

@@ -12,7 +12,7 @@ import optax  # noqa: E402
 from benchmarks import torch_ltdt as R  # noqa: E402
 from conftest import random_dataset  # noqa: E402
 from ltdt_jax import model as M  # noqa: E402
-from ltdt_jax import train as T  # noqa: E402
+from ltdt_jax import train_step as T  # noqa: E402
 from ltdt_jax.config import ModelConfig, TrainConfig  # noqa: E402
 
 CONFIGS = {

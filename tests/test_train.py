@@ -14,7 +14,9 @@ import pytest
 
 from conftest import random_dataset
 from ltdt_jax import train as T
-from ltdt_jax.checkpoint import Checkpointer, checkpoint_reads_constant_std_as_one, load_agent
+from ltdt_jax import train_step as S
+from ltdt_jax.agent import checkpoint_reads_constant_std_as_one, load_agent
+from ltdt_jax.checkpoint import Checkpointer
 from ltdt_jax.config import ModelConfig, TrainConfig
 
 MODEL = ModelConfig(state_shape=(3,), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1,
@@ -36,8 +38,8 @@ def assert_trees_equal(a, b, exact=True):
 
 
 def test_windows_are_left_padded_and_aligned(dataset):
-    data = T.to_device(dataset, return_scale=1.0)
-    batch = T.sample_windows(data, jax.random.key(0), 256, 4)
+    data = S.to_device(dataset, return_scale=1.0)
+    batch = S.sample_windows(data, jax.random.key(0), 256, 4)
     mask = np.asarray(batch["mask"])
     # padding only on the left, and the window is never empty
     assert np.all(np.diff(mask.astype(int), axis=1) >= 0) and mask[:, -1].all()
@@ -56,27 +58,27 @@ def test_windows_are_left_padded_and_aligned(dataset):
 def test_window_starts_are_uniform_over_real_steps():
     ds = random_dataset(num_traj=2, max_len=8)
     ds.valid[1] = np.arange(8) < 2  # lengths 8 and 2
-    data = T.to_device(ds, 1.0)
-    batch = T.sample_windows(data, jax.random.key(1), 20000, 1)
+    data = S.to_device(ds, 1.0)
+    batch = S.sample_windows(data, jax.random.key(1), 20000, 1)
     first_traj_share = np.mean(np.asarray(batch["task"])[:, 0] == ds.task_table[ds.task_ids[0], 0])
     if ds.task_ids[0] != ds.task_ids[1]:
         assert abs(first_traj_share - 0.8) < 0.02  # 8 of the 10 real steps
 
 
 def test_learning_rate_schedule():
-    warm = T.learning_rate_schedule(TrainConfig(learning_rate=1.0, warmup_steps=10))
+    warm = S.learning_rate_schedule(TrainConfig(learning_rate=1.0, warmup_steps=10))
     assert float(warm(0)) == pytest.approx(0.1) and float(warm(9)) == 1.0 and float(warm(10_000)) == 1.0
-    cos = T.learning_rate_schedule(TrainConfig(learning_rate=1.0, warmup_steps=0, schedule="cosine",
+    cos = S.learning_rate_schedule(TrainConfig(learning_rate=1.0, warmup_steps=0, schedule="cosine",
                                                min_learning_rate=0.01, num_steps=100))
     assert float(cos(0)) == pytest.approx(1.0) and float(cos(100)) == pytest.approx(0.01)
     assert float(cos(50)) == pytest.approx(0.505, rel=1e-3)
 
 
 def test_compiles_once_and_same_seed_gives_identical_results(tmp_path, dataset):
-    T.TRACE_COUNTS.clear()
+    S.TRACE_COUNTS.clear()
     a = T.train(MODEL, TRAIN, dataset, tmp_path / "a", seeds=[3], progress=False)
     b = T.train(MODEL, TRAIN, dataset, tmp_path / "b", seeds=[3], progress=False)
-    assert sum(T.TRACE_COUNTS.values()) == 1, T.TRACE_COUNTS  # 8 chunks, one trace
+    assert sum(S.TRACE_COUNTS.values()) == 1, S.TRACE_COUNTS  # 8 chunks, one trace
     assert_trees_equal(params_of(a), params_of(b))
     c = T.train(MODEL, TRAIN, dataset, tmp_path / "c", seeds=[4], progress=False)
     assert not np.allclose(jax.tree_util.tree_leaves(params_of(a))[0], jax.tree_util.tree_leaves(params_of(c))[0])
@@ -109,20 +111,20 @@ def test_seeds_trained_together_equal_single_runs(tmp_path, dataset):
 @pytest.mark.parametrize("over_seeds", ["vmap", "sequence"])
 def test_each_way_over_seeds_gives_the_single_seed_trajectory(dataset, over_seeds):
     """Both ways of stacking seeds (vmap on accelerators, lax.map on CPU) equal the unstacked step."""
-    data = T.to_device(dataset, TRAIN.return_scale)
+    data = S.to_device(dataset, TRAIN.return_scale)
     stats = {"mean": jnp.asarray(dataset.state_mean), "std": jnp.asarray(dataset.state_std)}
     seeds = jnp.array([1, 2], jnp.int32)
-    stacked = jax.vmap(lambda k: T.init_train_state(jax.random.key(k), MODEL, TRAIN))(seeds)
-    stacked, _ = T.train_chunk_fn(MODEL, TRAIN, 20, over_seeds)(stacked, data, stats, seeds)
-    state = T.init_train_state(jax.random.key(2), MODEL, TRAIN)
-    state, _ = T.train_chunk_fn(MODEL, TRAIN, 20, "single")(state, data, stats, jnp.int32(2))
+    stacked = jax.vmap(lambda k: S.init_train_state(jax.random.key(k), MODEL, TRAIN))(seeds)
+    stacked, _ = S.train_chunk_fn(MODEL, TRAIN, 20, over_seeds)(stacked, data, stats, seeds)
+    state = S.init_train_state(jax.random.key(2), MODEL, TRAIN)
+    state, _ = S.train_chunk_fn(MODEL, TRAIN, 20, "single")(state, data, stats, jnp.int32(2))
     assert_trees_equal(jax.tree_util.tree_map(lambda x: np.asarray(x[1]), stacked["params"]),
                        jax.tree_util.tree_map(np.asarray, state["params"]), exact=False)
 
 
 def test_unknown_way_over_seeds_is_refused():
     with pytest.raises(ValueError, match="choose one of auto, vmap, sequence, single"):
-        T.train_chunk_fn(MODEL, TRAIN, 2, "pmap")
+        S.train_chunk_fn(MODEL, TRAIN, 2, "pmap")
 
 
 def test_checkpoint_holds_everything_evaluation_needs(tmp_path, dataset):
@@ -219,7 +221,7 @@ def test_cnn_seeds_run_one_after_another_and_equal_single_runs(tmp_path):
     model = ModelConfig(state_shape=(8, 8, 3), action_heads=(4,), lang_dim=8, embed_dim=16, n_layers=1,
                         context_len=3, max_timestep=16, state_encoder="cnn", cnn_channels=(4, 4), cnn_hidden=8)
     cfg = TrainConfig(batch_size=4, num_steps=10, steps_per_call=5, checkpoint_every=10, warmup_steps=2)
-    assert T.seeds_in_sequence()
+    assert S.seeds_in_sequence()
     both = T.train(model, cfg, ds, tmp_path / "both", seeds=[1, 2], progress=False)
     single = T.train(model, cfg, ds, tmp_path / "single", seeds=[2], progress=False)
     assert_trees_equal(jax.tree_util.tree_map(lambda x: x[1], params_of(both)),

@@ -195,7 +195,7 @@ def test_mix_parts_needs_joined_parts(toy_trajectories, encoder, tmp_path, capsy
 
 
 def _fake_evaluation(monkeypatch):
-    import ltdt_jax.checkpoint
+    import ltdt_jax.agent
     import ltdt_jax.evaluate
 
     seen = []
@@ -209,7 +209,7 @@ def _fake_evaluation(monkeypatch):
         return Report()
 
     cfg = type("Cfg", (), {"target_return": 1.0, "return_scale": 1.0, "context_len": 2, "num_steps": 1})()
-    monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda d, step=None: (cfg, cfg, None, {}, {"seeds": [0]}))
+    monkeypatch.setattr(ltdt_jax.agent, "load_agent", lambda d, step=None: (cfg, cfg, None, {}, {"seeds": [0]}))
     monkeypatch.setattr(ltdt_jax.evaluate, "ModelPolicy", lambda *a: None)
     monkeypatch.setattr(ltdt_jax.evaluate, "evaluate", fake_evaluate)
     monkeypatch.setattr(common.Context, "encoder", None)
