@@ -16,7 +16,8 @@ import pytest
 from envs.registry import get_spec
 from ltdt_jax.errors import TeacherError
 from ltdt_jax.llm import ReplyCache, ReplyRefused, SentenceRules, nesting_depth, parse_reply
-from ltdt_jax.teachers import make_teacher, pool_sentences
+from ltdt_jax.llm_teacher import pool_sentences
+from ltdt_jax.teachers import make_teacher
 from test_reliability import FAST, copy_run, finished_run  # noqa: F401  (a fixture)
 from test_teachers import Rollout, pool, spec, varied_infos  # noqa: F401  (fixtures)
 

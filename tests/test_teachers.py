@@ -15,7 +15,8 @@ from envs.language import SETTINGS, load_pool, realise
 from envs.registry import get_spec
 from ltdt_jax.errors import TeacherError
 from ltdt_jax.llm import ReplyRefused, parse_reply
-from ltdt_jax.teachers import TEACHERS, make_teacher, merge, shorten
+from ltdt_jax.simulated_human import merge, shorten
+from ltdt_jax.teachers import TEACHERS, make_teacher
 
 DIRECTIONS = ("up", "down", "left", "right")
 
@@ -541,11 +542,11 @@ def test_parse_reply():
 def test_simulated_human_keeps_quiet_on_track_with_single_head_action_rows():
     """The evaluator passes [A] action rows; a single-head env's expert action is an int. The two
     must compare equal when they name the same action, or the teacher never stays silent."""
-    from ltdt_jax.teachers import _last_was_mistake
+    from ltdt_jax.teacher_base import last_was_mistake
 
-    assert _last_was_mistake(np.array([2]), 2) is False
-    assert _last_was_mistake(np.array([2]), 3) is True
-    assert _last_was_mistake(np.array([1, 2]), np.array([1, 2])) is False
+    assert last_was_mistake(np.array([2]), 2) is False
+    assert last_was_mistake(np.array([2]), 3) is True
+    assert last_was_mistake(np.array([1, 2]), np.array([1, 2])) is False
     spec = get_spec("toy")
     teacher = make_teacher("simulated-human", spec)
     teacher.reset(200, 0)
