@@ -811,7 +811,7 @@ class Context:
     def agent(self, name: str, dataset_path: Path, init_from: Path | None = None, adapt: bool = False) -> Path:
         """Train (or resume, or reuse) the agents of all seeds on a dataset; returns the agent dir."""
         from ltdt_jax.agent import load_agent
-        from ltdt_jax.checkpoint import Checkpointer, has_step
+        from ltdt_jax.checkpoint import has_step
         from ltdt_jax.config import to_dict
         from ltdt_jax.data import DatasetError, content_checksums, load_dataset
         from ltdt_jax.train import train

@@ -6,9 +6,10 @@ mid-save keeps its previous checkpoint. Each finished step also holds ``files.sh
 SHA-256 of every file Orbax wrote for it, checked before Orbax reads any of them, and its ``meta``
 a SHA-256 of every array of the train state, checked after: a damaged file is refused with its
 name and the folder to delete, never evaluated (``CheckpointError``), and so are non-finite
-parameters. The manifest is also the mark of a step this project wrote (``written_here``): a
-folder that holds numbered folders of anything else is refused as not an agent's, naming what
-was expected, and nothing in it is ever called damaged.
+parameters (when ``ltdt_jax.agent.load_agent`` reads an agent back). The manifest is also the
+mark of a step this project wrote (``written_here``): a folder that holds numbered folders of
+anything else is refused as not an agent's, naming what was expected, and nothing in it is ever
+called damaged.
 """
 from __future__ import annotations
 
