@@ -59,7 +59,7 @@ VARIANTS = {
 
 def medium_configs(preset: str):
     """(model_cfg, train_cfg) of ``experiments --preset medium`` for an environment's shapes."""
-    from experiments.common import SIZES
+    from experiments.presets import SIZES
 
     sizes, env = SIZES[("medium", preset)], TS.ENVS[preset]
     model_overrides = dict(sizes.model_overrides, obs_text=env.obs_text)

@@ -72,7 +72,7 @@ SHARES = {"train": 0.35, "seeds": 0.3, "policy": 0.15, "capacity": 0.2}
 DTYPES = ("float32", "bfloat16")
 SEED_MODES = ("vmap", "sequence")
 CAPACITY_PRESET = "homegrid"
-RQ1_SETTINGS, RQ1_STEPS = 5, 30_000  # experiments/common.py RQ1_SETTINGS; the paper presets' num_steps
+RQ1_SETTINGS, RQ1_STEPS = 5, 30_000  # experiments/presets.py RQ1_SETTINGS; the paper presets' num_steps
 OUTPUT_FILES = ("accelerator.json", "accelerator.md")
 PACKAGES = ("jaxlib", "flax", "optax", "orbax-checkpoint", "numpy")  # their versions go into the report
 

@@ -27,7 +27,7 @@ def resident_mb() -> float:
 def main(argv=None):
     from envs.registry import KNOWN_ENVS, get_spec
     from envs.vector import SequentialEnvs
-    from experiments.common import EVAL_ENV_KWARGS
+    from experiments.presets import EVAL_ENV_KWARGS
 
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--env", default="alfworld", help=f"one of: {', '.join(KNOWN_ENVS)}")

@@ -26,7 +26,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 import ltdt_jax.evaluate as E  # noqa: E402
 from envs.registry import get_spec  # noqa: E402
 from envs.vector import SequentialEnvs, default_workers, make_vector_env  # noqa: E402
-from experiments.common import SIZES  # noqa: E402
+from experiments.presets import SIZES  # noqa: E402
 from ltdt_jax import model as ltdt_model  # noqa: E402
 from ltdt_jax.config import make_configs  # noqa: E402
 from ltdt_jax.embedding import SentenceEncoder  # noqa: E402

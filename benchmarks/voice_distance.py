@@ -36,7 +36,8 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from envs.language import PoolError, Pool, load_pool  # noqa: E402
 from envs.voice import normalise, overlaps, pool_sentences  # noqa: E402
-from experiments.common import UsageError, main_guard, write_atomic, write_json  # noqa: E402
+from experiments.checked_files import write_atomic, write_json  # noqa: E402
+from experiments.error_exit import UsageError, main_guard  # noqa: E402
 from ltdt_jax.embedding import DEFAULT_MODEL, SentenceEncoder  # noqa: E402
 
 ENVS_DIR = Path(__file__).resolve().parents[1] / "envs"

@@ -6,8 +6,13 @@ it was trained on (and, for RQ2, adapted with it too), beside the online-teacher
 """
 from __future__ import annotations
 
-from experiments.common import (LABELS, RQ1_SETTINGS, RQ2_SETTINGS, Context, Results, UsageError,
-                                add_teacher_args, bar_figure, base_parser, check_common, main_guard)
+from experiments.command_line import add_teacher_args, base_parser
+from experiments.error_exit import UsageError, main_guard
+from experiments.figures import bar_figure
+from experiments.input_checks import check_common
+from experiments.presets import LABELS, RQ1_SETTINGS, RQ2_SETTINGS
+from experiments.results_files import Results
+from experiments.run_directory import RunDirectory
 from experiments.rq2 import adapted_agents, check_shots
 
 
@@ -26,7 +31,7 @@ def parse(argv=None):
 
 def run(argv=None) -> dict:
     args = parse(argv)
-    ctx = Context(args, "aligned")
+    ctx = RunDirectory(args, "aligned")
     results = Results(ctx)
 
     def add(setting, agent, task_set):

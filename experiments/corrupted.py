@@ -8,8 +8,12 @@ no-language agent. ``--disturb-mode`` picks the disturbance rule where the envir
 """
 from __future__ import annotations
 
-from experiments.common import (Context, Results, add_disturb_mode_arg, bar_figure, base_parser, check_common,
-                                main_guard)
+from experiments.command_line import add_disturb_mode_arg, base_parser
+from experiments.error_exit import main_guard
+from experiments.figures import bar_figure
+from experiments.input_checks import check_common
+from experiments.results_files import Results
+from experiments.run_directory import RunDirectory
 
 
 def parse(argv=None):
@@ -22,7 +26,7 @@ def parse(argv=None):
 
 def run(argv=None) -> dict:
     args = parse(argv)
-    ctx = Context(args, "corrupted")
+    ctx = RunDirectory(args, "corrupted")
     num = args.trajectories or ctx.sizes.rq1_trajectories
     datasets = ctx.datasets("rq1", num, ["none", "pool_hf"])
     baseline = ctx.agent("rq1-none", datasets["none"])

@@ -23,8 +23,13 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.common import (EXPERT_LENGTH_ENV_KWARGS, Context, add_teacher_args, base_parser, check_common,
-                                main_guard, write_json)
+from experiments.checked_files import write_atomic, write_json
+from experiments.command_line import add_teacher_args, base_parser
+from experiments.error_exit import main_guard
+from experiments.input_checks import check_common
+from experiments.presets import EXPERT_LENGTH_ENV_KWARGS
+from experiments.results_files import csv_text
+from experiments.run_directory import RunDirectory
 from ltdt_jax.errors import RunError
 
 
@@ -57,7 +62,7 @@ def per_configuration(evaluation, by: str = "label") -> dict[str, dict[str, floa
 
 def run(argv=None) -> dict:
     args = parse(argv)
-    ctx = Context(args, "difficulty")
+    ctx = RunDirectory(args, "difficulty")
     num = args.trajectories or ctx.sizes.rq1_trajectories
     datasets = ctx.datasets("rq1", num, ["none", "pool_hf"])
     expert = EXPERT_LENGTH_ENV_KWARGS.get(args.env)  # L*, for the path-weighted return (MetaWorld)
@@ -101,10 +106,9 @@ def run(argv=None) -> dict:
 
 
 def _write_outputs(run_dir: Path, rows, meta, fit, env):
-    from experiments.common import _csv, write_atomic
 
-    write_atomic(run_dir / "results.csv", _csv(rows))
-    write_atomic(run_dir / "episodes.csv", _csv(rows))
+    write_atomic(run_dir / "results.csv", csv_text(rows))
+    write_atomic(run_dir / "episodes.csv", csv_text(rows))
     lines = [f"# difficulty: {env} ({meta['preset']})", "",
              f"{len(rows)} task configurations (--configuration {meta['configuration']}"
              + (f"; {meta['configurations_without_expert_length']} more without an expert path length, left out"

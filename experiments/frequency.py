@@ -5,8 +5,12 @@ given with probability p at each step (silence otherwise), for p in 0, 0.2, ...,
 """
 from __future__ import annotations
 
-from experiments.common import (Context, Results, UsageError, base_parser, check_common, line_figure,
-                                main_guard)
+from experiments.command_line import base_parser
+from experiments.error_exit import UsageError, main_guard
+from experiments.figures import line_figure
+from experiments.input_checks import check_common
+from experiments.results_files import Results
+from experiments.run_directory import RunDirectory
 
 
 def parse(argv=None):
@@ -23,7 +27,7 @@ def parse(argv=None):
 
 def run(argv=None) -> dict:
     args = parse(argv)
-    ctx = Context(args, "frequency")
+    ctx = RunDirectory(args, "frequency")
     num = args.trajectories or ctx.sizes.rq1_trajectories
     agent = ctx.agent(f"rq1-{args.setting}", ctx.datasets("rq1", num, [args.setting])[args.setting])
     results = Results(ctx)

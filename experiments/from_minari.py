@@ -13,17 +13,18 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Sequence
 
-from experiments.common import UsageError, digest, file_digest
+from experiments.checked_files import digest, file_digest
+from experiments.error_exit import UsageError
+from ltdt_jax import minari_io
+from ltdt_jax.data import load_dataset, write_dataset
 
 
 def check_names(names: Sequence[str], env: str) -> None:
     """Refuse, before any work, Minari datasets that are not there or hold another environment."""
     try:
-        import minari  # noqa: F401
+        import minari  # noqa: F401  (the optional dependency, needed only with --from-minari)
     except ImportError:
         raise UsageError("--from-minari needs the minari package: pip install -e '.[minari]'") from None
-    from ltdt_jax import minari_io
-
     held = []
     for name in names:
         try:
@@ -36,10 +37,7 @@ def check_names(names: Sequence[str], env: str) -> None:
 
 
 def datasets(ctx, task_set: str, num: int, settings: Sequence[str]) -> dict[str, Path]:
-    """What ``Context.datasets`` returns, read from the Minari datasets of ``--from-minari``."""
-    from ltdt_jax import minari_io
-    from ltdt_jax.data import load_dataset, write_dataset
-
+    """What ``RunDirectory.datasets`` returns, read from the Minari datasets of ``--from-minari``."""
     held = [minari_io.describe(name) for name in ctx.args.from_minari]  # checked by check_names
     out = {}
     for setting in settings:
@@ -62,7 +60,7 @@ def datasets(ctx, task_set: str, num: int, settings: Sequence[str]) -> dict[str,
         path = ctx.data_root / f"minari-{source['id'].replace('/', '_')}-n{n}-{key}" / setting
         if not (path / "meta.json").is_file() and not ctx.other_process_writes():
             ctx.log(f"reading {n} episodes of the Minari dataset {source['id']} into {path}")
-            write_dataset(minari_io.from_minari(source["id"], ctx.encoder, num=n, atlas=ctx.atlas()), path,
+            write_dataset(minari_io.from_minari(source["id"], ctx.encoder, num=n, atlas=ctx.sprite_atlas()), path,
                           overwrite=True)
         ctx.sync_processes(f"minari {path.parent.name}", written=[path / "meta.json"])
         load_dataset(path, verify_checksums=False)  # fail early on a damaged cache

@@ -25,8 +25,13 @@ from typing import Sequence
 import numpy as np
 
 from envs.registry import KNOWN_ENVS
-from experiments.common import (EVAL_SEED_OFFSET, LABELS, Context, UsageError, base_parser, check_common, digest,
-                                main_guard, read_checked_json, write_atomic, write_checked_json, write_json)
+from experiments.checked_files import digest, read_checked_json, write_atomic, write_checked_json, write_json
+from experiments.command_line import base_parser
+from experiments.error_exit import UsageError, main_guard
+from experiments.input_checks import check_common
+from experiments.presets import EVAL_SEED_OFFSET, LABELS
+from experiments.results_files import csv_text
+from experiments.run_directory import RunDirectory
 
 SETTINGS = ("none", "template_h")
 MISTAKES = ("navigation", "pick_drop", "bin")  # envs.homegrid.behaviour.MISTAKE_KINDS
@@ -182,7 +187,7 @@ def next_actions(policy, contexts: dict[str, np.ndarray], chunk: int = POLICY_CH
 # The study
 
 
-def score_agent(ctx: Context, agent_dir: Path, setting: str, probes: Sequence[Probe], probe_key: str) -> dict:
+def score_agent(ctx: RunDirectory, agent_dir: Path, setting: str, probes: Sequence[Probe], probe_key: str) -> dict:
     """Each seed's next action at each probe, cached in the run's eval/ folder."""
     from ltdt_jax.checkpoint import load_agent
     from ltdt_jax.evaluate import ModelPolicy
@@ -220,7 +225,7 @@ def summarise_correct(correct: np.ndarray) -> dict:
 
 def run(argv=None) -> dict:
     args = parse(argv)
-    ctx = Context(args, "hindsight_mistakes")
+    ctx = RunDirectory(args, "hindsight_mistakes")
     runs = args.runs or RUNS[args.preset]
     num = args.trajectories or ctx.sizes.rq1_trajectories
     env_kwargs = dict(ctx.spec.tasks["rq1"].env_kwargs)
@@ -273,16 +278,14 @@ def _counts(items) -> dict[str, int]:
 
 
 # ---------------------------------------------------------------------------------------------
-# Results files (the study's metric is % correct, not the return columns of common.write_results)
+# Results files (the study's metric is % correct, not the return columns of results_files.write_results)
 
 
 def write_outputs(run_dir: Path, rows: list[dict], episodes: list[dict], meta: dict) -> None:
-    from experiments.common import _csv
-
     flat = [{k: v for k, v in r.items() if k != "per_seed"} for r in rows]
     write_json(run_dir / "results.json", {"command": "hindsight_mistakes", **meta, "rows": rows, "episodes": episodes})
-    write_atomic(run_dir / "results.csv", _csv(flat))
-    write_atomic(run_dir / "episodes.csv", _csv(episodes))
+    write_atomic(run_dir / "results.csv", csv_text(flat))
+    write_atomic(run_dir / "episodes.csv", csv_text(episodes))
     write_atomic(run_dir / "summary.md", summary_markdown(rows, meta))
     tmp = run_dir / ".figure.tmp.png"
     draw_figure(rows, meta, tmp)

@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.common import UsageError, main_guard
+from experiments.error_exit import UsageError, main_guard
 from experiments.plain_text import markdown
 
 REQUIRED = ("env", "checkpoint", "agent", "seed", "step", "sentence", "action", "expert_action", "reward", "success")

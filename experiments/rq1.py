@@ -18,9 +18,14 @@ from pathlib import Path
 
 import numpy as np
 
-from experiments.common import (LABELS, MIN_RUNS_FOR_CI, RQ1_SETTINGS, Context, Results, UsageError,
-                                add_teacher_args, bar_figure, base_parser, check_common, check_eval_pool_file,
-                                file_digest, main_guard, write_atomic, write_json)
+from experiments.checked_files import file_digest, write_atomic, write_json
+from experiments.command_line import add_teacher_args, base_parser
+from experiments.error_exit import UsageError, main_guard
+from experiments.figures import bar_figure
+from experiments.input_checks import check_common, check_eval_pool_file
+from experiments.presets import LABELS, RQ1_SETTINGS
+from experiments.results_files import MIN_RUNS_FOR_CI, Results
+from experiments.run_directory import RunDirectory
 
 OWN, VOICE = "own split", "new voice"  # the "wording" label of a row under --voice-pool
 
@@ -59,7 +64,7 @@ def voice_pool_path(args) -> Path:
 
 def run(argv=None) -> dict:
     args = parse(argv)
-    ctx = Context(args, "rq1")
+    ctx = RunDirectory(args, "rq1")
     num = args.trajectories or ctx.sizes.rq1_trajectories
     datasets = ctx.datasets("rq1", num, args.settings)
     results = Results(ctx)
@@ -172,7 +177,7 @@ def robustness_markdown(measure: dict, voice_pool: Path) -> str:
     return "\n".join(lines)
 
 
-def write_robustness(ctx: Context, measure: dict, voice_pool: Path) -> dict:
+def write_robustness(ctx: RunDirectory, measure: dict, voice_pool: Path) -> dict:
     """The measure into results.json (``robustness``, ``voice_pool``), summary.md and stdout."""
     import json
 

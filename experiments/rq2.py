@@ -9,8 +9,13 @@ evaluates them on the unseen task with the online teacher.
 """
 from __future__ import annotations
 
-from experiments.common import (ADAPT_SEED_OFFSET, RQ2_SETTINGS, Context, Results, UsageError,
-                                add_teacher_args, base_parser, check_common, line_figure, main_guard)
+from experiments.command_line import add_teacher_args, base_parser
+from experiments.error_exit import UsageError, main_guard
+from experiments.figures import line_figure
+from experiments.input_checks import check_common
+from experiments.presets import ADAPT_SEED_OFFSET, RQ2_SETTINGS
+from experiments.results_files import Results
+from experiments.run_directory import RunDirectory
 
 
 DRAW_STRIDE, MAX_DRAW = 10_000, 99  # a draw tries at most 20 seeds per shot; draws stay below 3,000,000
@@ -44,7 +49,7 @@ def check_shots(shots) -> None:
         raise UsageError(f"--shots must be 0 (no adaptation) or more, got {shots}")
 
 
-def adapted_agents(ctx: Context, settings, shots, adapt_setting=None):
+def adapted_agents(ctx: RunDirectory, settings, shots, adapt_setting=None):
     """{(setting, n): adapted agent dir}; ``adapt_setting=None`` adapts with each agent's own language."""
     num = ctx.args.trajectories or ctx.sizes.rq2_pretrain_trajectories
     pretrain = ctx.datasets("rq2_pretrain", num, settings)
@@ -64,7 +69,7 @@ def adapted_agents(ctx: Context, settings, shots, adapt_setting=None):
 
 def run(argv=None) -> dict:
     args = parse(argv)
-    ctx = Context(args, "rq2")
+    ctx = RunDirectory(args, "rq2")
     agents, num = adapted_agents(ctx, args.settings, args.shots, args.adapt_setting)
     results = Results(ctx)
     for (setting, n), agent in agents.items():

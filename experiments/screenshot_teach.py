@@ -17,7 +17,7 @@ import time
 from pathlib import Path
 
 from experiments import teach
-from experiments.common import UsageError, main_guard
+from experiments.error_exit import UsageError, main_guard
 from experiments.teach_web import build_page
 
 CHROMIUM_FLAGS = ("--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",

@@ -27,7 +27,8 @@ from typing import TextIO
 
 from envs.registry import KNOWN_ENVS
 from experiments import teach_web
-from experiments.common import EVAL_SEED_OFFSET, UsageError, main_guard
+from experiments.error_exit import UsageError, main_guard
+from experiments.presets import EVAL_SEED_OFFSET
 from experiments.plain_text import printable
 from experiments.teaching_session import TeachingSession, check_record_dir, find_checkpoint
 

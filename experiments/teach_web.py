@@ -22,7 +22,7 @@ import traceback
 from pathlib import Path
 
 from experiments import plain_text
-from experiments.common import UsageError, expected_errors, one_line
+from experiments.error_exit import UsageError, as_one_line, expected_errors
 from experiments.teaching_session import (AGENT_LAYOUT, NoSuchAgent, NotAnAgent, TeachingSession, UnusableRecordFolder,
                                           View, WrongEnvironment, find_agents, find_checkpoint)
 
@@ -67,7 +67,7 @@ def start_error(err: Exception) -> str:
     if isinstance(err, UnusableRecordFolder):
         return (f"The recording folder {err.path} cannot hold recordings ({err.reason}), so no episode was "
                 "started. Make it a folder you can write to, or start the page with --record-dir naming one.")
-    return one_line(err)
+    return as_one_line(err)
 
 
 def build_page(base: argparse.Namespace):
@@ -114,7 +114,7 @@ def build_page(base: argparse.Namespace):
                 text = start_error(err)
             else:  # a bug: the traceback goes to the server's log, the page says what failed
                 traceback.print_exc()
-                text = f"Could not load {path}: {type(err).__name__}: {one_line(err)}"
+                text = f"Could not load {path}: {type(err).__name__}: {as_one_line(err)}"
             if old is not None and not old.done:
                 text += " The episode in progress goes on."
             return (old, _message(text, error=True), *unchanged(old))
@@ -133,7 +133,7 @@ def build_page(base: argparse.Namespace):
         try:
             said = session.step(sentence or "")["text"]
         except expected_errors() as err:  # RecordingFailed among them: the episode was stopped
-            return (session, _message(one_line(err), error=True), *unchanged(session))
+            return (session, _message(as_one_line(err), error=True), *unchanged(session))
         view = session.observe()
         said = f'you said "{said}"' if said else "silence"
         status = f"Step {view.t - 1}: {said}; the agent did {view.last_action}."

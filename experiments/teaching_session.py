@@ -39,7 +39,10 @@ import numpy as np
 
 from envs.language import load_pool
 from envs.registry import get_spec
-from experiments.common import EVAL_ENV_KWARGS, UsageError
+from experiments.error_exit import UsageError
+from experiments.presets import EVAL_ENV_KWARGS
+from experiments.teaching_display import (action_probabilities, action_text, expert_hint, image_of, picture_text,
+                                          top_actions)
 from ltdt_jax.embedding import SentenceEncoder
 from ltdt_jax.errors import RunError
 
@@ -299,9 +302,9 @@ class TeachingSession:
 
     def observe(self) -> View:
         done = self.done
-        return View(t=len(self.steps), picture=_render(self.env, self.obs, self.info, done),
-                    image=_image(self.env, self.obs), task=self.info["task"],
-                    last_action=None if self.last_action is None else _action_text(self.env, self.last_action),
+        return View(t=len(self.steps), picture=picture_text(self.env, self.obs, self.info, done),
+                    image=image_of(self.env, self.obs), task=self.info["task"],
+                    last_action=None if self.last_action is None else action_text(self.env, self.last_action),
                     last_top=self.last_top, reward=self.reward, episode_return=self.episode_return,
                     success=self.success, done=done, stopped=self.stopped)
 
@@ -309,7 +312,7 @@ class TeachingSession:
         """The expert's next action in words; recorded with the step that follows."""
         if self.done:
             return "The episode is over; the expert has nothing more to show."
-        hint = _expert_hint(self.env, self.info, self.pool)
+        hint = expert_hint(self.env, self.info, self.pool)
         self.hints.append(hint)
         return hint
 
@@ -328,11 +331,11 @@ class TeachingSession:
         obs_text = self.encoder.encode([str(info.get("observation_text", ""))]) if spec.observation_text else None
         self.buffer.push(np.asarray(self.obs)[None], np.float32(self.rtg), lang, t, obs_text)
         context = self.buffer.context(self.task)
-        probs = _probabilities(self.policy.logits(context))
+        probs = action_probabilities(self.policy.logits(context))
         action_row = np.asarray(self.policy(context, [info])).reshape(-1)
         self.buffer.record_actions(action_row[None])
         action = env_action(spec, action_row)
-        top = _top(self.env, probs, self.args.top)
+        top = top_actions(self.env, probs, self.args.top)
         state = str(info.get("observation_text", "")) if spec.observation_text else np.asarray(self.obs).tolist()
         expert = info.get("expert_action")
         self.obs, reward, terminated, truncated, self.info = self.env.step(action)
@@ -344,7 +347,7 @@ class TeachingSession:
         self.last_action, self.last_top = action, top
         hints, self.hints = self.hints, []
         record = {"t": t, "text": text, "lang": lang[0], "action": action_row.copy(), "probs": probs,
-                  "context": context, "action_text": _action_text(self.env, action), "reward": self.reward,
+                  "context": context, "action_text": action_text(self.env, action), "reward": self.reward,
                   "hints": hints}
         self.steps.append(record)
         if self.recorder is not None:
@@ -392,85 +395,3 @@ class TeachingSession:
 
 def _as_list(action) -> list | None:
     return None if action is None else np.asarray(action).reshape(-1).tolist()
-
-
-# ---------------------------------------------------------------------------------------------
-# Showing the world and the agent's choice
-
-
-def _expert_hint(env, info: Mapping, pool) -> str:
-    expert = info.get("expert_action")
-    if expert is None:
-        return "The expert has no action here."
-    hint = f"The expert's next action: {_action_text(env, expert)}."
-    foresight = info.get("foresight")
-    if foresight is not None:
-        try:
-            hint += f' (Its template foresight: "{pool.template_text(foresight)}")'
-        except (KeyError, ValueError) as err:  # the environment's bug: show it, keep the session going
-            hint += f" (its foresight {foresight.key!r} has no usable template: {err})"
-    return hint
-
-
-def _render(env, obs, info: Mapping, done: bool = False) -> str:
-    if done and type(env).__module__ == "envs.toy.env":
-        return _toy_with_goal(env)
-    if hasattr(env, "render_text"):
-        return env.render_text()
-    if info.get("observation_text"):
-        return str(info["observation_text"])
-    return np.array2string(np.asarray(obs), threshold=200)
-
-
-def _toy_with_goal(env) -> str:
-    """The toy grid once the episode is over, its hidden goal drawn as G (A where the agent stands on
-    it): the person learns where the goal was, to teach the next episode better."""
-    agent, goal = tuple(int(x) for x in env.agent), tuple(int(x) for x in env.goal)
-    rows = [" ".join("A" if (r, c) == agent else "G" if (r, c) == goal else "." for c in range(env.size))
-            for r in range(env.size)]
-    legend = ("(A is on the hidden goal)" if agent == goal
-              else "(G: the hidden goal, shown now that the episode is over)")
-    return "\n".join(rows + [legend])
-
-
-def _image(env, obs) -> np.ndarray | None:
-    """The environment as a picture, where it has one: HomeGrid's 3x3 tile view from its sprite
-    atlas (96x96, shown 3x larger), Messenger's grid with its legend (``render_rgb``)."""
-    module = type(env).__module__
-    if module == "envs.messenger.env":
-        return env.render_rgb()
-    if module != "envs.homegrid.env":  # checked first: importing the renderer loads homegrid's sprites
-        return None
-    from envs.homegrid.render import render_view
-    from envs.homegrid.tiles import VIEW_SHAPE
-
-    if np.shape(obs) != VIEW_SHAPE:
-        return None
-
-    return np.repeat(np.repeat(render_view(np.asarray(obs, np.int64)), 3, axis=0), 3, axis=1)
-
-
-def _action_text(env, action) -> str:
-    if hasattr(env, "action_text"):
-        return env.action_text(action)
-    return str(np.asarray(action).tolist())
-
-
-def _probabilities(head_logits: Any) -> list[np.ndarray]:
-    """Per action head, the agent's action probabilities at the newest step: [n_classes] each."""
-    heads = head_logits if isinstance(head_logits, (list, tuple)) else [head_logits]
-    return [_softmax(np.asarray(h).reshape(-1, np.asarray(h).shape[-1])[0]) for h in heads]
-
-
-def _softmax(logits: np.ndarray) -> np.ndarray:
-    e = np.exp(logits - logits.max())
-    return e / e.sum()
-
-
-def _top(env, probs: list[np.ndarray], top: int) -> list[tuple[str, float]]:
-    """The ``top`` most likely actions in words with their probabilities; none for several heads
-    (their joint is scored over admissible rows, not a product of heads)."""
-    if top <= 0 or len(probs) != 1:
-        return []
-    p = probs[0]
-    return [(_action_text(env, int(a)), float(p[a])) for a in np.argsort(-p)[:top]]

@@ -2,7 +2,7 @@
 command line can name them without importing it).
 
 A message reads ``<what> in <file or flag>: <how to fix>``; the commands print it as
-``error: <message>`` and exit with code 1 (``experiments.common.main_guard``).
+``error: <message>`` and exit with code 1 (``experiments.error_exit.main_guard``).
 """
 from __future__ import annotations
 

@@ -66,9 +66,9 @@ NAMESPACE_DESCRIPTION = (
     "(Xi et al., EMNLP 2024): trajectories of a perturbed expert in Messenger, HomeGrid, MetaWorld, ALFWorld "
     "and a toy world, each observation holding the state, the task description and the step's language "
     "feedback. Make the environments with `import envs` (this repository) and `recover_environment()`.")
-REFERENCE_SEED_OFFSET = 1_000_000  # the evaluation's episode seeds (experiments.common.EVAL_SEED_OFFSET)
+REFERENCE_SEED_OFFSET = 1_000_000  # the evaluation's episode seeds (experiments.presets.EVAL_SEED_OFFSET)
 REFERENCE_EPISODES = 20
-# What evaluation adds to an environment's keyword arguments (experiments.common.EVAL_ENV_KWARGS,
+# What evaluation adds to an environment's keyword arguments (experiments.presets.EVAL_ENV_KWARGS,
 # which this layer does not import): ALFWorld evaluates on the held-out games.
 EVAL_ENV_KWARGS = {"alfworld": {"split": "eval"}}
 NO_REFERENCE_SCORES = {"alfworld"}  # an episode costs seconds: not cheap to measure

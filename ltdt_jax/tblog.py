@@ -172,8 +172,8 @@ def log_evaluation(agent_dir: str | Path, result: Mapping[str, Any], seeds: Sequ
                    enabled: bool = True) -> None:
     """Each seed's mean success, return, path-weighted return and length of one evaluation.
 
-    ``result`` is what ``experiments.common.Context.evaluation`` returns (its ``per_agent`` rows
-    are in the order of ``seeds``); ``step`` is the agent's number of train steps.
+    ``result`` is what ``experiments.run_directory.RunDirectory.evaluation`` returns (its
+    ``per_agent`` rows are in the order of ``seeds``); ``step`` is the agent's number of train steps.
     """
     if not enabled or not _is_writer_process():
         return

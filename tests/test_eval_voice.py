@@ -10,7 +10,7 @@ import pytest
 from benchmarks.voice_distance import ENVS, SLOT_VALUES, fill
 from envs.language import load_pool
 from envs.voice import SLOT_TOKEN, check_eval_pool, normalise, overlaps, pool_sentences
-from experiments.common import UsageError
+from experiments.error_exit import UsageError
 
 ENVS_DIR = Path(__file__).resolve().parents[1] / "envs"
 EVAL_POOLS = sorted(ENVS_DIR.glob("*/pool_eval_voice.json"))

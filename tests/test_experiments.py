@@ -4,7 +4,7 @@ import types
 
 import pytest
 
-import experiments.common as common
+from experiments import command_line, error_exit, phase_times, presets, results_files, teacher_options
 from experiments import aligned, corrupted, difficulty, frequency, rq1, rq2
 from ltdt_jax.errors import RunError
 
@@ -30,7 +30,7 @@ def test_rq1_writes_every_output_with_one_row_per_setting(toy_run):
     run_dir, out = toy_run
     assert_outputs(run_dir)
     results = json.loads((run_dir / "results.json").read_text())
-    assert [r["setting"] for r in results["rows"]] == list(common.RQ1_SETTINGS)
+    assert [r["setting"] for r in results["rows"]] == list(presets.RQ1_SETTINGS)
     assert all(r["runs"] == 2 and r["episodes_per_run"] == 6 for r in results["rows"])
     assert len(results["episodes"]) == 5 * 2 * 6
     assert "| pool_hf |" in (run_dir / "summary.md").read_text()
@@ -43,7 +43,7 @@ def test_rq1_logs_every_agent_to_tensorboard(toy_run):
 
     run_dir, _ = toy_run
     agents = sorted((run_dir / "agents").iterdir())
-    assert len(agents) == len(common.RQ1_SETTINGS)
+    assert len(agents) == len(presets.RQ1_SETTINGS)
     for agent in agents:
         for seed in (0, 1):
             files = list(tblog.seed_dir(agent, seed).glob("events.out.tfevents.*"))
@@ -56,11 +56,11 @@ def test_rq1_logs_every_agent_to_tensorboard(toy_run):
 def test_results_say_where_the_time_went(toy_run, capsys):
     run_dir, _ = toy_run
     timings = json.loads((run_dir / "results.json").read_text())["timings_s"]
-    assert set(common.PHASES) <= set(timings) and {"other", "total"} <= set(timings)
+    assert set(phase_times.PHASES) <= set(timings) and {"other", "total"} <= set(timings)
     assert all(isinstance(v, float) and v >= 0 for v in timings.values()), timings
     # rollouts, embedding, compile, training and evaluation all happened in this fresh run
-    assert all(timings[p] > 0 for p in common.PHASES), timings
-    assert sum(timings[p] for p in (*common.PHASES, "other")) == pytest.approx(timings["total"], abs=0.1)
+    assert all(timings[p] > 0 for p in phase_times.PHASES), timings
+    assert sum(timings[p] for p in (*phase_times.PHASES, "other")) == pytest.approx(timings["total"], abs=0.1)
 
 
 def test_finished_work_is_skipped_on_rerun(toy_run, monkeypatch):
@@ -134,7 +134,7 @@ def test_aligned_rq2_adapts_with_each_language_and_records_the_shots(tmp_path):
     saved = json.loads((tmp_path / "results.json").read_text())
     assert (saved["rq"], saved["shots"]) == (2, 3)
     assert [(r["setting"], r["evaluation"]) for r in out["rows"]] == [
-        (s, kind) for s in common.RQ2_SETTINGS for kind in ("aligned adapt & eval", "simulated-human")]
+        (s, kind) for s in presets.RQ2_SETTINGS for kind in ("aligned adapt & eval", "simulated-human")]
 
 
 def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
@@ -149,12 +149,12 @@ def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     assert " teacher_p " in header
     out = corrupted.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert [r["teacher"] for r in out["rows"]] == ["empty", "empty", "disturbed"]
-    with pytest.raises(common.UsageError, match="--disturb-mode flip: toy has no such disturbance rule"):
+    with pytest.raises(error_exit.UsageError, match="--disturb-mode flip: toy has no such disturbance rule"):
         corrupted.run(["--env", "toy", "--run-dir", str(run_dir), "--disturb-mode", "flip", *FAST])
     out = aligned.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert len(out["rows"]) == 10
     aligned_rows = [r for r in out["rows"] if r["evaluation"] == "aligned"]  # "none" is the silent teacher
-    assert [r.get("teacher_setting") for r in aligned_rows] == [None if s == "none" else s for s in common.RQ1_SETTINGS]
+    assert [r.get("teacher_setting") for r in aligned_rows] == [None if s == "none" else s for s in presets.RQ1_SETTINGS]
     out = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), *FAST])
     assert len(out["rows"]) >= 3 and all(0 <= r["difficulty"] <= 1 for r in out["rows"])
     games = difficulty.run(["--env", "toy", "--run-dir", str(run_dir), "--configuration", "game", *FAST])
@@ -217,30 +217,30 @@ def test_rq2_and_aligned_refuse_bad_shots_and_draws_before_any_work(tmp_path, ca
 
 
 def test_the_disturb_mode_is_a_teacher_option_so_it_is_in_the_evaluation_key():
-    parser = common.base_parser("x")
-    common.add_teacher_args(parser)
+    parser = command_line.base_parser("x")
+    command_line.add_teacher_args(parser)
     args = parser.parse_args(["--env", "alfworld", "--disturb-mode", "wrong_action"])
-    assert common.resolve_teacher_options(args, "disturbed", None) == {"mode": "wrong_action"}
-    assert common.resolve_teacher_options(args, "empty", None) == {}
+    assert teacher_options.resolve_teacher_options(args, "disturbed", None) == {"mode": "wrong_action"}
+    assert teacher_options.resolve_teacher_options(args, "empty", None) == {}
     args = parser.parse_args(["--env", "alfworld"])
-    assert common.resolve_teacher_options(args, "disturbed", None) == {}  # the default's key is unchanged
+    assert teacher_options.resolve_teacher_options(args, "disturbed", None) == {}  # the default's key is unchanged
 
 
 def test_results_record_every_teacher_option_that_changes_what_it_says():
     spec = types.SimpleNamespace(disturb_modes=("mixed", "flip"))
     llm = {"teacher": "llm", "teacher_options": {"base_url": "http://127.0.0.1:8000/v1", "model": "m", "api_key_env": "K"}}
-    assert common.teacher_columns(llm, spec) == {"llm_base_url": "http://127.0.0.1:8000/v1", "llm_model": "m"}
-    assert common.teacher_columns({"teacher": "disturbed", "teacher_options": {}}, spec) == {"disturb_mode": "mixed"}
-    assert common.teacher_columns({"teacher": "disturbed", "teacher_options": {"mode": "flip"}}, spec) == {
+    assert teacher_options.teacher_columns(llm, spec) == {"llm_base_url": "http://127.0.0.1:8000/v1", "llm_model": "m"}
+    assert teacher_options.teacher_columns({"teacher": "disturbed", "teacher_options": {}}, spec) == {"disturb_mode": "mixed"}
+    assert teacher_options.teacher_columns({"teacher": "disturbed", "teacher_options": {"mode": "flip"}}, spec) == {
         "disturb_mode": "flip"}
-    assert common.teacher_columns({"teacher": "disturbed", "teacher_options": {}},
+    assert teacher_options.teacher_columns({"teacher": "disturbed", "teacher_options": {}},
                                   types.SimpleNamespace(disturb_modes=())) == {}  # one rule: nothing to choose
-    assert common.teacher_columns({"teacher": "simulated-human", "teacher_options": {}}, spec) == {}
+    assert teacher_options.teacher_columns({"teacher": "simulated-human", "teacher_options": {}}, spec) == {}
     # rows of teachers with different options: every option is a column, empty where a row has none
     overall = {m: {"mean": 0.5, "std": 0.0, "ci95": 0.0, "n": 3} for m in ("return", "success", "path_weighted_return")}
     evaluation = {"overall": overall, "episodes": [{"return": 0.5, "success": 0.5}] * 3}
-    rows = [common.summary_row({"condition": "a", "teacher": "empty"}, evaluation),
-            common.summary_row({"condition": "b", "teacher": "disturbed", "disturb_mode": "flip"}, evaluation)]
-    table = common.summary_markdown("corrupted", rows, {"env": "alfworld", "preset": "medium"}, "success")
+    rows = [results_files.summary_row({"condition": "a", "teacher": "empty"}, evaluation),
+            results_files.summary_row({"condition": "b", "teacher": "disturbed", "disturb_mode": "flip"}, evaluation)]
+    table = results_files.summary_markdown("corrupted", rows, {"env": "alfworld", "preset": "medium"}, "success")
     assert "| condition | teacher | disturb_mode | return |" in table
     assert "| a | empty |  | 0.500" in table and "| b | disturbed | flip | 0.500" in table

@@ -198,7 +198,7 @@ def test_a_malformed_embedding_cache_is_one_line_naming_the_file_and_the_variabl
 def test_a_full_disk_is_one_line_saying_so_with_the_file(tmp_path, capsys):
     """/dev/full fails every write with ENOSPC: numpy's short write (``ndarray.tofile``) names no
     file and no errno, Python's write() no file; the line names both."""
-    from experiments.common import main_guard
+    from experiments.error_exit import main_guard
 
     full = tmp_path / "states.npy"
     full.symlink_to("/dev/full")

@@ -7,7 +7,8 @@ import pytest
 from envs.homegrid import SPEC
 from envs.homegrid.world import DROP, OPEN_ACTIONS, OPPOSITE_MOVE, PICKUP
 from experiments import hindsight_mistakes as hm
-from experiments.common import EVAL_SEED_OFFSET, UsageError
+from experiments.error_exit import UsageError
+from experiments.presets import EVAL_SEED_OFFSET
 
 ENV_KWARGS = dict(SPEC.tasks["rq1"].env_kwargs)
 

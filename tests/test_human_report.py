@@ -5,7 +5,7 @@ import json
 import pytest
 
 from experiments import human_report
-from experiments.common import UsageError
+from experiments.error_exit import UsageError
 
 
 def line(step, sentence, action, expert, reward=0.0, success=False, done=False, checkpoint="/a/checkpoints",

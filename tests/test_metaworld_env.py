@@ -222,7 +222,7 @@ def test_expert_length(hammer):
     _, info = hammer.reset(seed=6)
     assert info["expert_length"] is None  # not asked for
     # what `difficulty` passes to its MetaWorld evaluations, for the path-weighted return
-    from experiments.common import EXPERT_LENGTH_ENV_KWARGS
+    from experiments.presets import EXPERT_LENGTH_ENV_KWARGS
 
     _, info = MetaWorldMacroEnv(task="hammer", **EXPERT_LENGTH_ENV_KWARGS["metaworld"]).reset(seed=6)
     assert info["expert_length"] == len(run_expert(hammer, seed=6))

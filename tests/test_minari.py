@@ -220,7 +220,7 @@ def test_export_metadata_a_minari_user_reads(toy_dataset, minari_root, tmp_path)
 def test_metaworld_evaluation_environment_has_the_disturbances():
     pytest.importorskip("metaworld")
     from envs.metaworld import SPEC
-    from experiments.common import EVAL_ENV_KWARGS
+    from experiments.presets import EVAL_ENV_KWARGS
 
     meta = {"env": "metaworld", "task_set": "rq1"}
     assert SPEC.eval_task_set("rq1") != "rq1"
@@ -308,7 +308,7 @@ def test_a_foreign_dataset_without_checksums_is_checked_for_finite_values(toy_da
 def test_from_minari_runs_in_a_directory_of_its_own(tmp_path, monkeypatch):
     import argparse
 
-    from experiments.common import run_dir_for
+    from experiments.run_directory import run_dir_for
 
     monkeypatch.chdir(tmp_path)
     args = argparse.Namespace(run_dir=None, env="toy", preset="smoke", from_minari=[NAME], coordinator=None)

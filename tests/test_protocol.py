@@ -12,7 +12,7 @@ import json
 import numpy as np
 import pytest
 
-import experiments.common as common
+from experiments import figures, presets, results_files, run_directory
 from envs.registry import get_spec
 from experiments import rq1
 from ltdt_jax.generate import SILENCE, build_dataset, collect, silenced_steps
@@ -45,10 +45,10 @@ def test_episode_caps_are_the_official_evaluators(env, cap):
 def test_evaluation_episodes_never_reuse_a_training_seed():
     """The official Messenger/MetaWorld evaluators reuse seeds 0..99 of their training data; ours
     start past every seed a preset generates (training, then adaptation data)."""
-    largest = max(max(s.rq1_trajectories, s.rq2_pretrain_trajectories) for s in common.SIZES.values())
-    episodes = max(s.eval_episodes for s in common.SIZES.values())
-    assert common.EVAL_SEED_OFFSET > 20 * largest  # 20x: MetaWorld's success-only generation retries
-    assert common.ADAPT_SEED_OFFSET - common.EVAL_SEED_OFFSET > episodes  # evaluation below adaptation data
+    largest = max(max(s.rq1_trajectories, s.rq2_pretrain_trajectories) for s in presets.SIZES.values())
+    episodes = max(s.eval_episodes for s in presets.SIZES.values())
+    assert presets.EVAL_SEED_OFFSET > 20 * largest  # 20x: MetaWorld's success-only generation retries
+    assert presets.ADAPT_SEED_OFFSET - presets.EVAL_SEED_OFFSET > episodes  # evaluation below adaptation data
 
 
 @pytest.mark.parametrize("flag, expected", [([], True), (["--no-disturbances"], False)])
@@ -72,8 +72,8 @@ def test_metaworld_evaluations_use_the_disturbed_task_sets_unless_told_not_to(tm
     monkeypatch.setattr(ltdt_jax.evaluate, "ModelPolicy", lambda *a: None)
     monkeypatch.setattr(ltdt_jax.evaluate, "evaluate", fake_evaluate)
     args = rq1.parse(["--env", "metaworld", "--run-dir", str(tmp_path), "--no-progress", *flag])
-    ctx = common.Context(args, "rq1")
-    monkeypatch.setattr(common.Context, "encoder", None)
+    ctx = run_directory.RunDirectory(args, "rq1")
+    monkeypatch.setattr(run_directory.RunDirectory, "encoder", None)
     agent = tmp_path / "agents" / "rq1-none-x"
     for task_set in ("rq1", "rq2_adapt"):
         result = ctx.evaluation(agent, task_set, "none")
@@ -263,25 +263,22 @@ def _row(runs, ci=0.3, se=0.05):
 
 
 def test_error_bars_are_a_ci_over_3_or_more_runs_and_the_episode_se_below():
-    errs, caption = common.error_bars([_row(5)], "success")
+    errs, caption = figures.error_bars([_row(5)], "success")
     assert errs == [0.3] and "95% CI over 5 seeds" in caption
-    errs, caption = common.error_bars([_row(2)], "success")
+    errs, caption = figures.error_bars([_row(2)], "success")
     assert errs == [0.05] and "standard error over episodes" in caption
-    text = common.summary_markdown("rq1", [_row(2)], {"env": "toy", "preset": "x"}, "success")
+    text = results_files.summary_markdown("rq1", [_row(2)], {"env": "toy", "preset": "x"}, "success")
     assert "0.500 ± 0.050" in text and "standard error over all episodes" in text
 
 
-def test_a_smoke_summary_says_whether_it_supports_a_conclusion(monkeypatch):
-    plumbing = common.summary_markdown("rq1", [_row(2)], {"env": "homegrid", "preset": "smoke"}, "success")
-    assert common.SMOKE_PLUMBING in plumbing
-    monkeypatch.setitem(common.SMOKE_NOTES, "messenger", "measured: pool H+F above no language")
-    measured = common.summary_markdown("rq1", [_row(2)], {"env": "messenger", "preset": "smoke"}, "success")
-    assert "measured: pool H+F above no language" in measured and common.SMOKE_PLUMBING not in measured
-    assert "smoke" not in common.summary_markdown("rq1", [_row(5)], {"env": "homegrid", "preset": "medium"}, "success")
+def test_a_smoke_summary_says_whether_it_supports_a_conclusion():
+    plumbing = results_files.summary_markdown("rq1", [_row(2)], {"env": "homegrid", "preset": "smoke"}, "success")
+    assert results_files.SMOKE_PLUMBING in plumbing
+    assert "smoke" not in results_files.summary_markdown("rq1", [_row(5)], {"env": "homegrid", "preset": "medium"}, "success")
 
 
 def test_a_summary_says_why_the_path_weighted_return_is_missing():
     row = dict(_row(5), path_weighted_return_mean=float("nan"), path_weighted_return_ci95=float("nan"))
-    text = common.summary_markdown("rq1", [row], {"env": "metaworld", "preset": "medium"}, "success")
+    text = results_files.summary_markdown("rq1", [row], {"env": "metaworld", "preset": "medium"}, "success")
     assert "| n/a |" in text and "nan" not in text and "no episode had the expert's path length" in text
-    assert "n/a" not in common.summary_markdown("rq1", [_row(5)], {"env": "homegrid", "preset": "medium"}, "success")
+    assert "n/a" not in results_files.summary_markdown("rq1", [_row(5)], {"env": "homegrid", "preset": "medium"}, "success")

@@ -104,7 +104,7 @@ def test_debug_shows_the_traceback(tmp_path):
 
 def test_teacher_flags_reach_the_aligned_and_frequency_teachers():
     from experiments import rq1
-    from experiments.common import resolve_teacher_options
+    from experiments.teacher_options import resolve_teacher_options
 
     args = rq1.parse(["--env", "toy", "--teacher", "aligned", "--teacher-setting", "pool_hf"])
     assert resolve_teacher_options(args, "aligned", None) == {"setting": "pool_hf"}
@@ -117,10 +117,11 @@ def test_batch_size_flag_sets_the_train_batch():
     from conftest import random_dataset
     from envs.registry import get_spec
     from experiments import rq1
-    from experiments.common import SIZES, Context
+    from experiments.presets import SIZES
+    from experiments.run_directory import RunDirectory
 
     args = rq1.parse(["--env", "toy", "--batch-size", "16"])
-    ctx = object.__new__(Context)  # configs() reads only the arguments, the sizes and the spec
+    ctx = object.__new__(RunDirectory)  # configs() reads only the arguments, the sizes and the spec
     ctx.args, ctx.spec, ctx.sizes = args, get_spec("toy"), SIZES[("smoke", "toy")]
     dataset = random_dataset(state_shape=ctx.spec.state_shape, action_heads=ctx.spec.action_heads)
     assert ctx.configs(dataset)[1].batch_size == 16

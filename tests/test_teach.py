@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from experiments import teach, teaching_session
-from experiments.common import UsageError
+from experiments import teach, teaching_display, teaching_session
+from experiments.error_exit import UsageError
 
 
 def session(agent: Path, lines: str, *extra: str):
@@ -223,11 +223,11 @@ def test_a_messenger_session_shows_its_grid_as_a_picture():
     without a trained agent: observe() needs only the episode's state)."""
     from envs.messenger import SPEC
     from envs.messenger.render import HEIGHT, WIDTH
-    from experiments.common import EVAL_ENV_KWARGS
+    from experiments.presets import EVAL_ENV_KWARGS
 
     env = SPEC.make_env(**dict(SPEC.tasks["rq1"].env_kwargs, **EVAL_ENV_KWARGS.get("messenger", {})))
     obs, info = env.reset(seed=teach.EVAL_SEED_OFFSET)
-    assert np.array_equal(teaching_session._image(env, obs), env.render_rgb())
+    assert np.array_equal(teaching_display.image_of(env, obs), env.render_rgb())
     live = teaching_session.TeachingSession.__new__(teaching_session.TeachingSession)  # skip loading an agent
     live.env, live.obs, live.info, live.steps, live.max_steps = env, obs, info, [], 50
     live.last_action, live.last_top, live.reward, live.episode_return = None, [], 0.0, 0.0

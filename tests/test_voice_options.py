@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-import experiments.common as common
+from experiments import checked_files, run_directory
 from envs.augment import JOINS, add_word_noise, misspell, mix_parts, restyle, styled_pool
 from envs.language import load_pool
 from envs.registry import get_spec
@@ -212,7 +212,7 @@ def _fake_evaluation(monkeypatch):
     monkeypatch.setattr(ltdt_jax.checkpoint, "load_agent", lambda d, step=None: (cfg, cfg, None, {}, {"seeds": [0]}))
     monkeypatch.setattr(ltdt_jax.evaluate, "ModelPolicy", lambda *a: None)
     monkeypatch.setattr(ltdt_jax.evaluate, "evaluate", fake_evaluate)
-    monkeypatch.setattr(common.Context, "encoder", None)
+    monkeypatch.setattr(run_directory.RunDirectory, "encoder", None)
     return seen
 
 
@@ -222,7 +222,7 @@ def test_eval_pool_words_the_evaluation_and_is_in_its_key_and_meta(tmp_path, mon
     contexts = {}
     for name, flag in (("default", []), ("voice", ["--eval-pool", str(TOY_VOICE)])):
         args = rq1.parse(["--env", "toy", "--run-dir", str(tmp_path), "--no-progress", *flag])
-        contexts[name] = ctx = common.Context(args, "rq1")
+        contexts[name] = ctx = run_directory.RunDirectory(args, "rq1")
         result = ctx.evaluation(agent, "rq1", "simulated-human")
         assert result["eval_pool"] == str(ctx.eval_pool_path)
     assert seen == [str(get_spec("toy").pool_path), str(TOY_VOICE)]
@@ -235,7 +235,7 @@ def test_eval_pool_words_the_evaluation_and_is_in_its_key_and_meta(tmp_path, mon
     contexts["default"].evaluation(agent, "rq1", "simulated-human", eval_pool=TOY_VOICE)
     assert len(seen) == 2
     assert contexts["voice"].protocol()["eval_pool"] == str(TOY_VOICE)
-    assert contexts["voice"].protocol()["eval_pool_digest"] == common.file_digest(TOY_VOICE)
+    assert contexts["voice"].protocol()["eval_pool_digest"] == checked_files.file_digest(TOY_VOICE)
     assert contexts["default"].protocol()["eval_pool"] == str(get_spec("toy").pool_path)
 
 

@@ -51,7 +51,7 @@ def nearest_neighbour_accuracy(train_x, train_y, test_x, test_y, chunk: int = 51
 
 
 def analyse(env: str, num: int, cache_root: Path) -> dict:
-    from experiments.common import TRAIN_ENV_KWARGS
+    from experiments.presets import TRAIN_ENV_KWARGS
     from ltdt_jax.generate import collect
 
     trajectories = collect(env, "rq1", range(num), env_kwargs=TRAIN_ENV_KWARGS.get(env),
