@@ -13,21 +13,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 PACKAGES = ("envs", "ltdt_jax", "experiments")
-NO_CYCLES = ("envs", "ltdt_jax")  # a cycle through one of these modules is never allowed
 JAX_FREE = ("jax", "jaxlib", "flax", "optax", "orbax")  # envs/ imports none of them
 MAX_LINES = 450
-
-# Circles of experiments/ modules that exist today (each the set of modules of one strongly
-# connected part of the graph): experiments/ is being split at the same time; the lead empties
-# this after merging.
-EXPECTED_OPEN: set[frozenset[str]] = {
-    frozenset({"experiments.common", "experiments.from_minari"}),
-}
-# Modules over MAX_LINES that are being split right now; the lead empties these after merging.
-LONG_ALLOWED = {
-    "ltdt_jax": {"embedding.py", "minari_io.py"},
-    "experiments": {"common.py", "teaching_session.py"},
-}
+LINE_CHECKED = ("ltdt_jax", "experiments")  # no module of these over MAX_LINES
 
 
 def module_name(path: Path, root: Path) -> str:
@@ -113,14 +101,9 @@ def cycles(graph: dict[str, set[str]]) -> list[frozenset[str]]:
 
 
 def cycle_problems(graph: dict[str, set[str]]) -> list[str]:
-    """What is wrong with the cycles of ``graph``: any through envs/ or ltdt_jax/, any other not
-    in ``EXPECTED_OPEN``, and any entry of ``EXPECTED_OPEN`` that is no longer a cycle."""
-    found = cycles(graph)
-    problems = [f"import cycle among {sorted(c)}: cut it at its seam (no import inside a function to dodge it)"
-                for c in found if any(m.split(".")[0] in NO_CYCLES for m in c) or c not in EXPECTED_OPEN]
-    problems += [f"EXPECTED_OPEN names {sorted(c)}, which is no longer a cycle: remove it from the list"
-                 for c in EXPECTED_OPEN if c not in found]
-    return problems
+    """Every cycle of ``graph``, as a message."""
+    return [f"import cycle among {sorted(c)}: cut it at its seam (no import inside a function to dodge it)"
+            for c in cycles(graph)]
 
 
 def test_no_import_cycles():
@@ -176,9 +159,9 @@ def test_environments_never_import_jax():
 
 def test_no_module_is_too_long_to_read():
     long = []
-    for package, allowed in LONG_ALLOWED.items():
+    for package in LINE_CHECKED:
         for path in sorted((ROOT / package).rglob("*.py")):
             lines = len(path.read_text().splitlines())
-            if lines > MAX_LINES and path.name not in allowed:
+            if lines > MAX_LINES:
                 long.append(f"{path.relative_to(ROOT)} ({lines} lines)")
     assert not long, f"modules over {MAX_LINES} lines: split them by what they do: {', '.join(long)}"
