@@ -9,6 +9,7 @@ command.txt (the command line, wall time and peak RSS that results/sweep.sh reco
 """
 from __future__ import annotations
 
+import functools
 import json
 import re
 import sys
@@ -21,7 +22,12 @@ LABELS = {"none": "no language", "template_h": "template H", "template_f": "temp
 
 
 def load(name: str):
-    folder = HERE / name
+    """(results.json, what command.txt says) of the folder ``name``, read once per process."""
+    return _load(HERE / name)
+
+
+@functools.lru_cache(maxsize=None)
+def _load(folder: Path):
     results = json.loads((folder / "results.json").read_text())
     lines = (folder / "command.txt").read_text().splitlines()
     # "total wall" (where a run was resumed after a kill) is the sum of its parts

@@ -21,6 +21,11 @@ def load_tables(results_dir: Path):
     return module
 
 
+def tables_only(folder: str, names: list[str]) -> list[str]:
+    """A copytree filter: keep the folders and the two files each table reads."""
+    return [n for n in names if not (Path(folder, n).is_dir() or n in ("results.json", "command.txt"))]
+
+
 def blocks(module) -> list[tuple[Path, str, str]]:
     """(document, table name, the table as it stands there) for every marked block."""
     return [(path, match["name"], match["table"]) for path in DOCUMENTS
@@ -45,7 +50,7 @@ def test_a_changed_result_is_caught(tmp_path):
     """The check above can fail: one success rate changed in a copy of a result folder changes the
     table, so the document's block no longer matches."""
     copy = tmp_path / "results"
-    shutil.copytree(ROOT / "results", copy, ignore=shutil.ignore_patterns("benchmarks-*"))
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
     path = copy / "rq1-messenger" / "results.json"
     results = json.loads(path.read_text())
     results["rows"][0]["success_mean"] += 0.01
