@@ -93,6 +93,7 @@ def test_the_table_is_the_json(dry_run):
     assert not list(out.glob(".*.tmp"))  # the atomic writes left no temporary file
 
 
+@pytest.mark.slow  # a second run of the benchmark (CI's slow step)
 def test_a_passed_deadline_skips_every_part_with_a_note(tmp_path):
     proc = run(tmp_path, "--deadline", "0.001", "--parts", "devices,train,capacity")
     assert proc.returncode == 0, proc.stderr[-3000:]

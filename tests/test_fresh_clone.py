@@ -66,6 +66,7 @@ def test_without_games_the_command_fails_in_one_line_before_any_work(clone, tmp_
     assert not run_dir.exists() and not (tmp_path / "alfworld-cache").exists()
 
 
+@pytest.mark.slow  # builds a wheel (CI's slow step)
 def test_an_installed_wheel_carries_the_games_and_finds_them(clone, tmp_path):
     wheels = tmp_path / "wheels"
     subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",

@@ -272,6 +272,7 @@ def evaluations(run_dir):
     return sorted((run_dir / "eval").glob("*--llm-*.json"))
 
 
+@pytest.mark.slow  # end to end: trains and runs a command (CI's slow step)
 def test_an_evaluation_with_failed_requests_is_not_kept_and_a_rerun_asks_again(finished_run, hostile, tmp_path):
     from experiments import rq1
 
@@ -295,6 +296,7 @@ def test_an_evaluation_with_failed_requests_is_not_kept_and_a_rerun_asks_again(f
     assert hostile.counts["flaky"] - before == 1
 
 
+@pytest.mark.slow  # end to end: trains and runs a command (CI's slow step)
 def test_a_server_that_stops_mid_run_stops_the_run_in_one_line(finished_run, hostile, tmp_path, capsys):
     from experiments import rq1
 

@@ -10,6 +10,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 TUTORIAL = ROOT / "docs" / "new_environment.md"
 BLOCK = re.compile(r"^```(\w+) ([^\n`]+)\n(.*?)^```$", re.S | re.M)
@@ -26,6 +28,7 @@ def test_the_tutorial_names_every_file_of_the_layout():
     assert [target for _, target, _ in blocks() if "/" not in target] == ["run", "check", "check", "run"]
 
 
+@pytest.mark.slow  # end to end: trains and runs a command (CI's slow step)
 def test_the_tutorial_runs(tmp_path):
     env = dict(os.environ, PYTHONPATH=os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]).rstrip(os.pathsep))
     outputs = []
