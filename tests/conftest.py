@@ -84,3 +84,19 @@ def toy_agent(tmp_path_factory, encoder) -> Path:
     agent = tmp_path_factory.mktemp("teach") / "agents" / "toy-pool_hf"
     train(model_cfg, train_cfg, dataset, agent, seeds=(0, 1), extra_meta={"agent": "toy-pool_hf"}, progress=False)
     return agent
+
+
+def small_alfworld_kwargs(count: int = 1) -> dict:
+    """gym.make keyword arguments for the ``count`` smallest pick-and-place training games (skips
+    the test where ALFWorld or its games are missing)."""
+    pytest.importorskip("textworld")
+    pytest.importorskip("alfworld")
+    from envs.alfworld import data
+
+    try:
+        root = data.find_data_root()
+    except data.NoGamesError as err:
+        pytest.skip(str(err))
+    games = sorted(data.discover_games(root, "train", ["pick_and_place_simple"]),
+                   key=lambda g: (g.path.stat().st_size, g.name))[:count]
+    return {"games": [g.path for g in games], "data_root": root, "expert_length": "off"}

@@ -10,6 +10,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 import envs
+from conftest import small_alfworld_kwargs
 
 SIMULATORS = ("metaworld", "mujoco", "homegrid", "alfworld", "textworld", "fast_downward")
 # Warnings the checker gives that are true of the environment: MetaWorld's state holds positions
@@ -61,23 +62,9 @@ def test_ids_agree_with_the_packages():
         assert gym.spec(env_id).kwargs == {"task": task, "max_macro_steps": MAX_MACRO_STEPS}
 
 
-def _alfworld_kwargs():
-    pytest.importorskip("textworld")
-    pytest.importorskip("alfworld")
-    from envs.alfworld import data
-
-    try:
-        root = data.find_data_root()
-    except data.NoGamesError as err:
-        pytest.skip(str(err))
-    games = data.discover_games(root, "train", ["pick_and_place_simple"])
-    smallest = min(games, key=lambda g: (g.path.stat().st_size, g.name))
-    return {"games": [smallest.path], "data_root": root, "expert_length": "off"}
-
-
 @pytest.mark.parametrize("env_id", list(envs.GYM_IDS))
 def test_env_checker_passes(env_id):
-    kwargs = _alfworld_kwargs() if env_id == "ltdt/ALFWorld-v0" else {}
+    kwargs = small_alfworld_kwargs() if env_id == "ltdt/ALFWorld-v0" else {}
     env = gym.make(env_id, **kwargs)
     try:
         with warnings.catch_warnings(record=True) as caught:
@@ -92,7 +79,7 @@ def test_env_checker_passes(env_id):
 
 
 def test_alfworld_observation_carries_its_text():
-    kwargs = _alfworld_kwargs()
+    kwargs = small_alfworld_kwargs()
     env = gym.make("ltdt/ALFWorld-v0", **kwargs)
     try:
         space = env.observation_space

@@ -15,24 +15,13 @@ from gymnasium.wrappers.vector import RecordEpisodeStatistics
 import envs
 from envs.gym_api import MAX_ADMISSIBLE, PlainInfo, TaskObservation
 from envs.registry import get_spec
+from conftest import small_alfworld_kwargs
 
 STEPS = 200
 
 
 def _kwargs(env_id):
-    if env_id != "ltdt/ALFWorld-v0":
-        return {}
-    pytest.importorskip("textworld")
-    pytest.importorskip("alfworld")
-    from envs.alfworld import data
-
-    try:
-        root = data.find_data_root()
-    except data.NoGamesError as err:
-        pytest.skip(str(err))
-    games = sorted(data.discover_games(root, "train", ["pick_and_place_simple"]),
-                   key=lambda g: (g.path.stat().st_size, g.name))[:2]
-    return {"games": [g.path for g in games], "data_root": root, "expert_length": "off"}
+    return small_alfworld_kwargs(2) if env_id == "ltdt/ALFWorld-v0" else {}
 
 
 def _signature(value):
