@@ -97,6 +97,10 @@ def add_voice_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pool-styles", action="store_true",
                    help="sample pool settings from a train split extended by rule-made restylings (terse, casual, "
                         "question, indirect; envs/augment.py)")
+    p.add_argument("--eval-snap", type=int, default=0, metavar="K",
+                   help="at evaluation, replace each step's feedback embedding by the mean of the K training "
+                        "sentences nearest to it (the agent's own datasets; silence kept; ltdt_jax/snap.py); "
+                        "0: off, the paper's")
 
 
 def add_disturb_mode_arg(p: argparse.ArgumentParser) -> None:

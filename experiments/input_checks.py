@@ -55,12 +55,14 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
 
 def check_voice_args(args) -> None:
     """--eval-pool names a pool that loads and words every template of the training pool;
-    --word-noise is a probability; --mix-parts needs --combine join."""
+    --word-noise is a probability; --eval-snap is not negative; --mix-parts needs --combine join."""
     if getattr(args, "eval_pool", None) is not None:
         check_eval_pool_file(args.eval_pool, args, "--eval-pool")
     noise = getattr(args, "word_noise", 0.0)
     if not 0.0 <= noise <= 1.0:
         raise UsageError(f"--word-noise must be a probability in [0, 1], got {noise}")
+    if getattr(args, "eval_snap", 0) < 0:
+        raise UsageError(f"--eval-snap is a number of training sentences (0: off), got {args.eval_snap}")
     if getattr(args, "mix_parts", False) and args.combine != "join":
         raise UsageError("--mix-parts words both parts as one text: it needs --combine join")
     if getattr(args, "from_minari", None) and (noise or getattr(args, "mix_parts", False)

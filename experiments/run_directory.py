@@ -92,6 +92,7 @@ class RunDirectory:
         self.eval_episodes = args.eval_episodes or sizes.eval_episodes
         self.progress = not args.no_progress
         self._encoder = None
+        self._trained_on: dict[Path, list[Path]] = {}  # agent dir -> its datasets (--eval-snap)
         self.pool_path = Path(args.pool) if args.pool else self.spec.pool_path
         self.pool = load_pool(self.pool_path)
         self.eval_pool_path = Path(getattr(args, "eval_pool", None) or self.pool_path)  # --eval-pool
@@ -120,7 +121,7 @@ class RunDirectory:
         a = self.args
         return {"eval_pool": str(self.eval_pool_path), "eval_pool_digest": file_digest(self.eval_pool_path),
                 "word_noise": getattr(a, "word_noise", 0.0), "mix_parts": getattr(a, "mix_parts", False),
-                "pool_styles": getattr(a, "pool_styles", False)}
+                "pool_styles": getattr(a, "pool_styles", False), "eval_snap": getattr(a, "eval_snap", 0)}
 
     def log(self, msg: str) -> None:
         print(f"[{self.command}] {msg}", file=sys.stderr, flush=True)
@@ -279,6 +280,8 @@ class RunDirectory:
         key = digest({"data": content_checksums(dataset_path), "model": model_key,
                       "train": to_dict(train_cfg), "seeds": self.seeds, "init": init_from.name if init_from else None})
         agent_dir = self.run_dir / "agents" / f"{name}-{key}"
+        # --eval-snap: the sentences this agent trained on, its base agent's included.
+        self._trained_on[agent_dir] = [dataset_path, *self._trained_on.get(init_from, [])]
         done = agent_dir / "DONE"
         if done.is_file() and self.finished(agent_dir, train_cfg.num_steps):
             return agent_dir
@@ -318,6 +321,14 @@ class RunDirectory:
         return False
 
     # -- evaluation ----------------------------------------------------------------------------
+    def snapped_encoder(self, agent_dir: Path, k: int):
+        """The encoder with feedback snapped onto the k nearest sentences ``agent_dir`` trained on."""
+        from ltdt_jax.snap import SnappedEncoder, training_bank
+
+        datasets = [load_dataset(path) for path in self._trained_on[agent_dir]]
+        return SnappedEncoder(self.encoder, training_bank([d.lang_table for d in datasets],
+                                                          [d.meta.get("silence_id", 0) for d in datasets]), k)
+
     def teacher(self, name: str, eval_pool: Path | None = None, **options):
         """The evaluation teacher ``name``, wording from the test split of ``eval_pool`` (default:
         --eval-pool, else the training pool)."""
@@ -335,6 +346,7 @@ class RunDirectory:
         from ltdt_jax.evaluate import ModelPolicy, evaluate
 
         options = resolve_teacher_options(self.args, teacher, teacher_options)
+        snap = getattr(self.args, "eval_snap", 0)
         task_set = self.spec.eval_task_set(task_set, disturbances=not self.args.no_disturbances)
         eval_pool = Path(eval_pool) if eval_pool is not None else self.eval_pool_path
         # An agent whose checkpoint predates data.safe_std reads a constant feature with std 1 now:
@@ -344,7 +356,7 @@ class RunDirectory:
                       "episodes": self.eval_episodes, "offset": eval_offset, "encoder": self.args.encoder,
                       "pool": file_digest(eval_pool),  # the pool the teacher words its feedback from
                       "teachers": TEACHERS_VERSION, **({"env": dict(env_overrides)} if env_overrides else {}), **fixed,
-                      **({"step": step} if step is not None else {})})
+                      **({"step": step} if step is not None else {}), **({"snap": snap} if snap else {})})
         out = self.run_dir / "eval" / f"{agent_dir.name}--{teacher}-{key}.json"
         cached = read_checked_json(out, self.log)
         if cached is not None and not (cached.get("teacher_stats") or {}).get("failures"):
@@ -358,7 +370,8 @@ class RunDirectory:
         teacher_obj = self.teacher(teacher, eval_pool=eval_pool, **options)
         with self.times("evaluation"):
             report = evaluate(
-                self.args.env, ModelPolicy(model_cfg, params, stats), seeds, self.encoder,
+                self.args.env, ModelPolicy(model_cfg, params, stats), seeds,
+                self.snapped_encoder(agent_dir, snap) if snap else self.encoder,
                 teacher=teacher_obj, env_kwargs=env_kwargs,
                 target_return=train_cfg.target_return, return_scale=train_cfg.return_scale,
                 context_len=model_cfg.context_len, combine=self.args.combine, progress=self.progress,

@@ -100,14 +100,38 @@ def training_options(results: dict) -> str:
         ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles"))) if on)
 
 
-def voice_runs():
-    """(folder, results, robustness) of every rq1 or voice-* folder run with --voice-pool and no
-    training option."""
+VOICE_FILES = {"pool_eval_voice.json": "first voice", "pool_eval_stranger.json": "stranger"}
+
+
+def robustness_runs():
+    """(folder, results, robustness, voice, teacher) of every rq1 or voice-* folder run with
+    --voice-pool: the voice by its file ("first voice", "stranger"), the teacher as "default" or
+    "p = P" (the frequency teacher)."""
     for folder in sorted(HERE.glob("rq1-*/results.json")) + sorted(HERE.glob("voice-*/results.json")):
-        results, _ = load(folder.parent.name)
+        results, info = load(folder.parent.name)
         rob = results.get("robustness")
-        if rob and "pool_hf" in rob and not training_options(results):
-            yield folder.parent.name, results, rob
+        if not (rob and "pool_hf" in rob):
+            continue
+        name = Path(results["voice_pool"]).name
+        teacher = results.get("teacher", "simulated-human")
+        teacher = {"simulated-human": "default"}.get(teacher, teacher)
+        if teacher == "frequency":
+            teacher = f"p = {float(flag(info['command'], '--teacher-p')):g}"
+        yield folder.parent.name, results, rob, VOICE_FILES.get(name, name), teacher
+
+
+def training_label(results: dict) -> str:
+    """The training (and evaluation) options for a new voice a run used, or the paper's default."""
+    snap = f"--eval-snap {results['eval_snap']}" if results.get("eval_snap") else ""
+    return ", ".join(filter(None, (training_options(results), snap))) or "paper default (clean sentences)"
+
+
+def voice_runs():
+    """(folder, results, robustness) of every rq1 or voice-* folder run with --voice-pool default
+    under the default teacher and no training option (the first voice's tables and claim)."""
+    for name, results, rob, voice, teacher in robustness_runs():
+        if voice == "first voice" and teacher == "default" and not training_options(results) and not results.get("eval_snap"):
+            yield name, results, rob
 
 
 def voice_table() -> list[str]:
@@ -167,11 +191,13 @@ def options_table() -> list[str]:
     default = "paper default (clean sentences)"
     runs = [(f, default) for f in sorted(HERE.glob("rq1-*/results.json"))]
     runs += [(f, None) for f in sorted(HERE.glob("voice-*/results.json"))]
+    first = [run for run in robustness_runs() if run[3:] == ("first voice", "default")]
+    first = [(name, results, rob) for name, results, rob, _, _ in first]
     rows = []
     for folder, label in runs:
         results, info = load(folder.parent.name)
         rob = (results.get("robustness") or {}).get("pool_hf")
-        if rob is None or variant(results):
+        if rob is None or variant(results) or (folder.parent.name, results, results["robustness"]) not in first:
             continue
         if label is None:
             label = training_options(results) or default
@@ -183,6 +209,40 @@ def options_table() -> list[str]:
                      f"| {voice['mean']:.2f} ± {voice['ci95']:.2f} | {fraction} | {minutes(info['wall'])}, {info['rss']} "
                      f"| {where(folder.parent.name)} |"))
     return out + [r[-1] for r in sorted(rows, key=lambda r: r[:3])]  # per environment and silence, the default first
+
+
+def retention(rob: dict) -> str:
+    """Pool H+F's success under a voice, its robustness fraction and the per-seed fractions' range."""
+    voice, seeds = rob["success_voice"], [f for f in rob.get("fraction_per_seed") or [] if f is not None]
+    fraction = "undefined" if rob["fraction"] is None else f"{rob['fraction']:.2f}"
+    spread = f", seeds {min(seeds):.2f} to {max(seeds):.2f}" if seeds and rob["fraction"] is not None else ""
+    return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} ({fraction}{spread})"
+
+
+def voices_table() -> list[str]:
+    """Pool H+F under its own test split, the first voice and the stranger, with the default
+    teacher and with feedback at every step (p = 1), per environment, train silence and option:
+    success ± CI, then (the robustness fraction: the gain over no language kept under the voice,
+    and the range of the per-seed fractions)."""
+    out = ["| environment | train silence | option | teacher | no language, own split | pool H+F, own split "
+           "| pool H+F, first voice (kept) | pool H+F, stranger (kept) | folder |", "|---" * 9 + "|"]
+    groups: dict[tuple, dict[str, tuple[str, dict]]] = {}
+    for name, results, rob, voice, teacher in robustness_runs():
+        if voice in VOICE_FILES.values() and not variant(results):
+            key = (results["env"], results.get("train_silence", 0), training_label(results), teacher,
+                   len(results["seeds"]), results["eval_episodes"])
+            groups.setdefault(key, {})[voice] = (name, rob, results)
+    default = training_label({})
+    rows = []
+    for (env, silence, option, teacher, runs, episodes), voices in groups.items():
+        name, rob, results = next(iter(voices.values()))
+        none, pool = rob["none"]["success_own"], rob["pool_hf"]["success_own"]
+        cells = [retention(voices[v][1]["pool_hf"]) if v in voices else "" for v in VOICE_FILES.values()]
+        rows.append(((env, silence, option != default, option, teacher != "default", teacher),
+                     f"| {env_label(results)} | {silence} | {option} | {teacher} | {none['mean']:.2f} ± {none['ci95']:.2f} "
+                     f"| {pool['mean']:.2f} ± {pool['ci95']:.2f} | " + " | ".join(cells)
+                     + f" | {where(*(voices[v][0] for v in VOICE_FILES.values() if v in voices))} |"))
+    return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
 
 
 def difficulty_table() -> list[str]:
@@ -564,6 +624,7 @@ def headline_table() -> list[str]:
 
 TABLES = {
     "rq1": rq1_table, "voice": voice_table, "voice-settings": voice_settings_table, "options": options_table,
+    "voices": voices_table,
     "rq2": rq2_table, "rq2-return": lambda: rq2_table("return"),
     "frequency": lambda: line_table("frequency", "p"), "corrupted": lambda: line_table("corrupted", "condition"),
     "aligned": aligned_table, "difficulty": difficulty_table, "hindsight": hindsight_table,
