@@ -130,8 +130,14 @@ def voice_runs():
     """(folder, results, robustness) of every rq1 or voice-* folder run with --voice-pool default
     under the default teacher and no training option (the first voice's tables and claim)."""
     for name, results, rob, voice, teacher in robustness_runs():
-        if voice == "first voice" and teacher == "default" and not training_options(results) and not results.get("eval_snap"):
+        if (voice == "first voice" and teacher == "default" and not training_options(results)
+                and not results.get("eval_snap") and not in_voices_family(name)):
             yield name, results, rob
+
+
+def in_voices_family(name: str) -> bool:
+    """A folder of voices_table (it has a table of its own)."""
+    return name.startswith("voice-") and name.endswith(tuple(VOICE_SUFFIXES))
 
 
 def voice_table() -> list[str]:
@@ -192,7 +198,7 @@ def options_table() -> list[str]:
     runs = [(f, default) for f in sorted(HERE.glob("rq1-*/results.json"))]
     runs += [(f, None) for f in sorted(HERE.glob("voice-*/results.json"))]
     first = [run for run in robustness_runs() if run[3:] == ("first voice", "default")]
-    first = [(name, results, rob) for name, results, rob, _, _ in first]
+    first = [(name, results, rob) for name, results, rob, _, _ in first if not in_voices_family(name)]
     rows = []
     for folder, label in runs:
         results, info = load(folder.parent.name)
@@ -219,29 +225,45 @@ def retention(rob: dict) -> str:
     return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} ({fraction}{spread})"
 
 
+# The folders of voices_table: voice-<env>[-s0.7][-<option>]<suffix>, the suffix naming the voice
+# and the teacher (checked against what the folder's results say).
+VOICE_SUFFIXES = {"-p1-stranger": ("stranger", "p = 1"), "-p1": ("first voice", "p = 1"),
+                  "-stranger": ("stranger", "default"), "-first": ("first voice", "default")}
+
+
 def voices_table() -> list[str]:
     """Pool H+F under its own test split, the first voice and the stranger, with the default
-    teacher and with feedback at every step (p = 1), per environment, train silence and option:
-    success ± CI, then (the robustness fraction: the gain over no language kept under the voice,
-    and the range of the per-seed fractions)."""
+    teacher and with feedback at every step (p = 1), per environment, train silence and option
+    (one row per family of voice-* folders): success ± CI, then (the robustness fraction: the
+    gain over no language kept under that voice, and the range of the per-seed fractions). The
+    folders of a row evaluated the same agents: their own-split successes must agree."""
     out = ["| environment | train silence | option | teacher | no language, own split | pool H+F, own split "
            "| pool H+F, first voice (kept) | pool H+F, stranger (kept) | folder |", "|---" * 9 + "|"]
-    groups: dict[tuple, dict[str, tuple[str, dict]]] = {}
+    families: dict[tuple[str, str], dict[str, tuple[str, dict, dict]]] = {}
     for name, results, rob, voice, teacher in robustness_runs():
-        if voice in VOICE_FILES.values() and not variant(results):
-            key = (results["env"], results.get("train_silence", 0), training_label(results), teacher,
-                   len(results["seeds"]), results["eval_episodes"])
-            groups.setdefault(key, {})[voice] = (name, rob, results)
-    default = training_label({})
+        if not in_voices_family(name):
+            continue
+        suffix = next(x for x in VOICE_SUFFIXES if name.endswith(x))
+        if VOICE_SUFFIXES[suffix] != (voice, teacher):
+            raise SystemExit(f"error: results/{name}/ holds the {voice} under the {teacher} teacher, not what "
+                             f"its name says ({VOICE_SUFFIXES[suffix]}): rename the folder")
+        families.setdefault((name[: -len(suffix)], teacher), {})[voice] = (name, rob, results)
     rows = []
-    for (env, silence, option, teacher, runs, episodes), voices in groups.items():
+    for (family, teacher), voices in families.items():
+        names = [voices[v][0] for v in VOICE_FILES.values() if v in voices]
+        own = {tuple(round(voices[v][1][s]["success_own"]["mean"], 6) for s in ("none", "pool_hf")) for v in voices}
+        if len(own) > 1:
+            raise SystemExit(f"error: {', '.join(names)} disagree on the own-split successes ({sorted(own)}): "
+                             "they did not evaluate the same agents; run them again from one commit")
         name, rob, results = next(iter(voices.values()))
         none, pool = rob["none"]["success_own"], rob["pool_hf"]["success_own"]
+        option = training_label(results)
         cells = [retention(voices[v][1]["pool_hf"]) if v in voices else "" for v in VOICE_FILES.values()]
-        rows.append(((env, silence, option != default, option, teacher != "default", teacher),
-                     f"| {env_label(results)} | {silence} | {option} | {teacher} | {none['mean']:.2f} ± {none['ci95']:.2f} "
-                     f"| {pool['mean']:.2f} ± {pool['ci95']:.2f} | " + " | ".join(cells)
-                     + f" | {where(*(voices[v][0] for v in VOICE_FILES.values() if v in voices))} |"))
+        rows.append(((results["env"], results.get("train_silence", 0), option != training_label({}), option,
+                      teacher != "default", teacher),
+                     f"| {env_label(results)} | {results.get('train_silence', 0)} | {option} | {teacher} "
+                     f"| {none['mean']:.2f} ± {none['ci95']:.2f} | {pool['mean']:.2f} ± {pool['ci95']:.2f} | "
+                     + " | ".join(cells) + f" | {where(*names)} |"))
     return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
 
 

@@ -8,6 +8,8 @@ import json
 import shutil
 from pathlib import Path
 
+import pytest
+
 ROOT = Path(__file__).resolve().parents[1]
 DOCUMENTS = (ROOT / "README.md", ROOT / "results" / "README.md")
 
@@ -81,3 +83,37 @@ def test_claim_verdicts_follow_the_intervals():
     assert tables.versus((0.3, 0.1), (0.2, 0.1)) == "holds, CIs overlap"
     assert tables.versus((0.2, 0.1), (0.3, 0.1)) == "fails, CIs overlap"
     assert tables.versus((0.1, 0.05), (0.5, 0.1)) == "fails"
+
+
+def _voices_family(copy: Path) -> None:
+    """A family of voices_table folders in a copy of results/: voice-messenger-x-first and -stranger
+    from one results file (first voice, then the stranger)."""
+    results = json.loads((ROOT / "results" / "rq1-messenger-s0.7" / "results.json").read_text())
+    command = (ROOT / "results" / "rq1-messenger-s0.7" / "command.txt").read_text()
+    for suffix, voice in (("-first", "pool_eval_voice.json"), ("-stranger", "pool_eval_stranger.json")):
+        folder = copy / f"voice-messenger-x{suffix}"
+        folder.mkdir()
+        (folder / "results.json").write_text(json.dumps(dict(results, voice_pool=f"envs/messenger/{voice}")))
+        (folder / "command.txt").write_text(command)
+
+
+def test_voices_table_pairs_a_family_and_refuses_a_mismatch(tmp_path):
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    _voices_family(copy)
+    tables = load_tables(copy)
+    row = next(r for r in tables.voices_table() if "voice-messenger-x-first" in r)
+    assert "`voice-messenger-x-first/`, `voice-messenger-x-stranger/`" in row and row.count(" (1.17") == 2
+
+    tables._load.cache_clear()
+    path = copy / "voice-messenger-x-stranger" / "results.json"
+    results = json.loads(path.read_text())
+    results["robustness"]["pool_hf"]["success_own"]["mean"] += 0.01  # not the same agents' evaluation
+    path.write_text(json.dumps(results))
+    with pytest.raises(SystemExit, match="disagree on the own-split successes"):
+        tables.voices_table()
+
+    tables._load.cache_clear()
+    path.write_text(json.dumps(dict(results, voice_pool="envs/messenger/pool_eval_voice.json")))
+    with pytest.raises(SystemExit, match="not what its name says"):
+        tables.voices_table()
