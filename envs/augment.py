@@ -1,8 +1,11 @@
 """Training-language options for generalising to a new voice (layer 1, NumPy/stdlib only).
 
-Three ways to make training language less like one writer's, each applied by data generation
-(``ltdt_jax.generate.build_dataset``) to the language settings only:
+Four ways to make training language less like one writer's, each applied by data generation
+(``ltdt_jax.generate.build_dataset``, or the run directory's training pool) to the language
+settings only:
 
+* ``with_train_voices(pool, voices)``: a pool whose train part also holds every sentence of
+  other writers' pools (``--train-voice FILE``): training on several voices.
 * ``styled_pool(pool)``: a pool whose train part also holds rule-made restylings of every train
   sentence in other paraphrase *styles* (``STYLES``: terse, casual, question, indirect), built
   from lower-casing, contractions, dropping politeness words, question forms and
@@ -17,7 +20,7 @@ from __future__ import annotations
 
 import dataclasses
 import re
-from typing import Callable, Sequence
+from typing import Callable, Mapping, Sequence
 
 import numpy as np
 
@@ -217,17 +220,40 @@ def styled_pool(pool: Pool, avoid: Sequence[str] = ()) -> tuple[Pool, int]:
                     seen.add(styled)
                     extra[key].append(styled)
     banned = {train for _, train, _ in overlaps(list(avoid), [s for v in extra.values() for s in v])}
-    templates, left_out = {}, 0
+    kept = {key: [s for s in added if s not in banned] for key, added in extra.items()}
+    left_out = sum(len(extra[key]) - len(kept[key]) for key in extra)
+    return extend_train(pool, kept, f"{pool.path}+styles"), left_out
+
+
+def with_train_voices(pool: Pool, voices: Sequence[Pool]) -> Pool:
+    """``pool`` with every template's train part extended by all the sentences (every split) of
+    the same template in each of ``voices`` (other writers' pools with the same keys and slots:
+    training on several voices), repeats dropped; the validation and test parts, the templates
+    and the split are the same. The path names the voices so a dataset's meta says them."""
+    extra: dict[str, list[str]] = {}
     for key, t in pool.templates.items():
-        added = [s for s in extra[key] if s not in banned]
-        left_out += len(extra[key]) - len(added)
+        seen, extra[key] = set(t.paraphrases), []
+        for voice in voices:
+            for sentence in voice.templates[key].paraphrases:
+                if sentence not in seen:
+                    seen.add(sentence)
+                    extra[key].append(sentence)
+    return extend_train(pool, extra, "+".join([pool.path, *(v.path for v in voices)]))
+
+
+def extend_train(pool: Pool, extra: Mapping[str, Sequence[str]], path: str) -> Pool:
+    """``pool`` with ``extra[key]`` appended to template ``key``'s train part (the other parts'
+    index ranges shifted after it), under the name ``path``."""
+    templates = {}
+    for key, t in pool.templates.items():
+        added = tuple(extra.get(key, ()))
         train_end, shift = t.bounds["train"][1], len(added)
         bounds = {"train": (0, train_end + shift),
                   "validation": tuple(i + shift for i in t.bounds["validation"]),
                   "test": tuple(i + shift for i in t.bounds["test"])}
-        paraphrases = t.paraphrases[:train_end] + tuple(added) + t.paraphrases[train_end:]
+        paraphrases = t.paraphrases[:train_end] + added + t.paraphrases[train_end:]
         templates[key] = dataclasses.replace(t, paraphrases=paraphrases, bounds=bounds)
-    return dataclasses.replace(pool, path=f"{pool.path}+styles", templates=templates), left_out
+    return dataclasses.replace(pool, path=path, templates=templates)
 
 
 # ---------------------------------------------------------------------------------------------

@@ -97,6 +97,10 @@ def add_voice_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--pool-styles", action="store_true",
                    help="sample pool settings from a train split extended by rule-made restylings (terse, casual, "
                         "question, indirect; envs/augment.py)")
+    p.add_argument("--train-voice", type=Path, nargs="+", default=[], metavar="FILE",
+                   help="also train the pool settings on every sentence of these pool files (other writers' "
+                        "voices, e.g. envs/<env>/pool_eval_voice.json; an agent is then not evaluated on them "
+                        "as a new voice)")
     p.add_argument("--eval-snap", type=int, default=0, metavar="K",
                    help="at evaluation, replace each step's feedback embedding by the mean of the K training "
                         "sentences nearest to it (the agent's own datasets; silence kept; ltdt_jax/snap.py); "

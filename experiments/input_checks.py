@@ -55,19 +55,31 @@ def check_common(args, envs: Sequence[str] = KNOWN_ENVS) -> None:
 
 def check_voice_args(args) -> None:
     """--eval-pool names a pool that loads and words every template of the training pool;
-    --word-noise is a probability; --eval-snap is not negative; --mix-parts needs --combine join."""
+    --word-noise is a probability; each --train-voice loads, words every template, and is not the
+    evaluation voice; --eval-snap is not negative; --mix-parts needs --combine join."""
     if getattr(args, "eval_pool", None) is not None:
         check_eval_pool_file(args.eval_pool, args, "--eval-pool")
     noise = getattr(args, "word_noise", 0.0)
     if not 0.0 <= noise <= 1.0:
         raise UsageError(f"--word-noise must be a probability in [0, 1], got {noise}")
+    for path in getattr(args, "train_voice", None) or []:
+        check_eval_pool_file(path, args, "--train-voice")
+        for flag in ("eval_pool", "voice_pool"):
+            other = getattr(args, flag, None)
+            if other == "default":  # rq1's --voice-pool default
+                from envs.voice import default_eval_voice_path
+
+                other = default_eval_voice_path(get_spec(args.env).pool_path)
+            if other is not None and Path(other).resolve() == Path(path).resolve():
+                raise UsageError(f"--{flag.replace('_', '-')} {other} is also a --train-voice: a voice the agents "
+                                 "trained on is not new to them; evaluate with another voice")
     if getattr(args, "eval_snap", 0) < 0:
         raise UsageError(f"--eval-snap is a number of training sentences (0: off), got {args.eval_snap}")
     if getattr(args, "mix_parts", False) and args.combine != "join":
         raise UsageError("--mix-parts words both parts as one text: it needs --combine join")
-    if getattr(args, "from_minari", None) and (noise or getattr(args, "mix_parts", False)
+    if getattr(args, "from_minari", None) and (noise or getattr(args, "mix_parts", False) or getattr(args, "train_voice", None)
                                                or getattr(args, "pool_styles", False) or args.part_drop):
-        raise UsageError("--word-noise/--mix-parts/--pool-styles/--part-drop act on data generation; a "
+        raise UsageError("--word-noise/--mix-parts/--pool-styles/--train-voice/--part-drop act on data generation; a "
                          "--from-minari dataset holds its worded text already")
 
 

@@ -97,6 +97,7 @@ class RunDirectory:
         self.pool = load_pool(self.pool_path)
         self.eval_pool_path = Path(getattr(args, "eval_pool", None) or self.pool_path)  # --eval-pool
         self.eval_pool = self.pool if self.eval_pool_path == self.pool_path else load_pool(self.eval_pool_path)
+        self.train_voices = [Path(v) for v in getattr(args, "train_voice", None) or []]  # --train-voice
         # Last: the run directory (and its lock) exists only once every check has passed.
         self.run_dir = run_dir_for(args, command)
         self.data_root = Path(args.data_dir) if args.data_dir else self.run_dir / "data"
@@ -121,7 +122,8 @@ class RunDirectory:
         a = self.args
         return {"eval_pool": str(self.eval_pool_path), "eval_pool_digest": file_digest(self.eval_pool_path),
                 "word_noise": getattr(a, "word_noise", 0.0), "mix_parts": getattr(a, "mix_parts", False),
-                "pool_styles": getattr(a, "pool_styles", False), "eval_snap": getattr(a, "eval_snap", 0)}
+                "pool_styles": getattr(a, "pool_styles", False), "train_voices": [str(v) for v in self.train_voices],
+                "eval_snap": getattr(a, "eval_snap", 0)}
 
     def log(self, msg: str) -> None:
         print(f"[{self.command}] {msg}", file=sys.stderr, flush=True)
@@ -134,7 +136,21 @@ class RunDirectory:
         return (setting + (f"-silence{o['train_silence']:g}" if o["train_silence"] else "")
                 + (f"-partdrop{o['part_drop']:g}" if o["part_drop"] else "")
                 + (f"-noise{o['word_noise']:g}" if o["word_noise"] else "") + ("-mixed" if o["mix_parts"] else "")
-                + ("-styles" if o["pool_styles"] else ""))
+                + ("-styles" if o["pool_styles"] else "")
+                + (f"-voices{digest([file_digest(v) for v in self.train_voices])[:8]}" if self.voices_for(setting) else ""))
+
+    def voices_for(self, setting: str) -> bool:
+        """Whether --train-voice applies to ``setting`` (the pool settings)."""
+        return bool(self.train_voices) and setting.startswith("pool_")
+
+    def training_pool(self, setting: str):
+        """The pool a setting's data is worded from: the training pool, with --train-voice's
+        sentences in its train part for the pool settings."""
+        if not self.voices_for(setting):
+            return self.pool
+        from envs.augment import with_train_voices
+
+        return with_train_voices(self.pool, [load_pool(v) for v in self.train_voices])
 
     def language_options(self, setting: str) -> dict:
         """``build_dataset``'s language options for a setting, each only where it changes the
@@ -169,7 +185,7 @@ class RunDirectory:
             self.log(f"embedding language for {len(wanted)} setting(s) into {root}")
             for s in wanted:
                 dataset = build_dataset(
-                    trajectories, env, s, self.encoder, pool=self.pool, combine=self.args.combine, atlas=atlas,
+                    trajectories, env, s, self.encoder, pool=self.training_pool(s), combine=self.args.combine, atlas=atlas,
                     **self.language_options(s),
                     extra_meta={"task_set": task_set, "generator": key_fields,
                                 "kept_only_successful": env in KEEP_SUCCESSFUL_ONLY})

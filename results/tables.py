@@ -97,7 +97,8 @@ def training_options(results: dict) -> str:
     """The new-voice training options a run used, as its command line names them ("" if none)."""
     return ", ".join(name for name, on in (
         (f"--word-noise {results.get('word_noise')}", results.get("word_noise")),
-        ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles"))) if on)
+        ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles")),
+        ("--train-voice " + " ".join(Path(v).name for v in results.get("train_voices") or []), results.get("train_voices"))) if on)
 
 
 VOICE_FILES = {"pool_eval_voice.json": "first voice", "pool_eval_stranger.json": "stranger"}
