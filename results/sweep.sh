@@ -22,7 +22,7 @@ while read -r name cmd; do
     done
     rss=$(sed -n 's/.*Maximum resident set size (kbytes): //p' "$out/.time")
     printf '%s\nwall %d s\npeak RSS %.2f GiB\nmachine %s\n' "$cmd" $((end - start)) "$(echo "$rss / 1048576" | bc -l)" \
-      "$(lscpu | sed -n 's/^Model name: *//p'), one core (taskset)" > "$out/command.txt"
+      "$(lscpu | sed -n 's/^Model name: *//p'), cores $(taskset -cp $$ | sed 's/.*: //') of $(nproc --all)" > "$out/command.txt"
     rm -f "$out/.time"; tail -n 20 "$out/.stderr" > "$out/stderr_tail.txt"; rm -f "$out/.stderr"
     echo "[sweep] $(date +%T) $name done in $((end - start)) s" >&2
   else

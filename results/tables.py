@@ -259,7 +259,9 @@ def voices_table() -> list[str]:
         name, rob, results = next(iter(voices.values()))
         none, pool = rob["none"]["success_own"], rob["pool_hf"]["success_own"]
         option = training_label(results)
-        cells = [retention(voices[v][1]["pool_hf"]) if v in voices else "" for v in VOICE_FILES.values()]
+        trained = {VOICE_FILES.get(Path(v).name) for v in results.get("train_voices") or []}
+        cells = [retention(voices[v][1]["pool_hf"]) if v in voices else "trained on" if v in trained else ""
+                 for v in VOICE_FILES.values()]
         rows.append(((results["env"], results.get("train_silence", 0), option != training_label({}), option,
                       teacher != "default", teacher),
                      f"| {env_label(results)} | {results.get('train_silence', 0)} | {option} | {teacher} "
@@ -573,6 +575,27 @@ def claim_new_voice(env, silence):
     return results, f"{'holds' if pool['fraction'] >= 0.9 else 'fails'} (robustness fraction {pool['fraction']:.2f})"
 
 
+def claim_stranger(env, silence):
+    """The paper-default pool-H+F agent under the stranger keeps at least 0.9 of its gain over no
+    language under the default teacher and at p = 1 (voice-<env>[-s0.7]-stranger, -p1-stranger)."""
+    family = "voice-" + env + ("-s0.7" if silence else "")
+    found = [loaded(family + suffix) for suffix in ("-stranger", "-p1-stranger")]
+    if None in found:
+        return None
+    verdicts = []
+    for results, teacher in zip(found, ("default", "p = 1")):
+        pool = results["robustness"]["pool_hf"]
+        gain = pool["gain_own"]
+        if gain["mean"] - gain["ci95"] <= 0 or pool["fraction"] is None:
+            verdicts.append((None, f"{teacher}: no clear gain ({gain['mean']:+.2f} ± {gain['ci95']:.2f})"))
+        else:
+            verdicts.append((pool["fraction"] >= 0.9, f"{teacher}: {pool['fraction']:.2f}"))
+    held = [ok for ok, _ in verdicts]
+    verdict = ("no clear gain to keep" if None in held else "holds" if all(held) else
+               "fails" if not any(held) else f"holds under the {'default teacher' if held[0] else 'p = 1 teacher'} only")
+    return found[0], f"{verdict} ({'; '.join(text for _, text in verdicts)})"
+
+
 def claim_difficulty(env, silence):
     results = loaded(folder_name("difficulty", env, silence))
     if results is None:
@@ -608,6 +631,7 @@ CLAIMS = (
     ("aligned: aligning the language improves every type", claim_aligned_improves),
     ("aligned: no aligned setting beats pool H+F under the online teacher", claim_aligned_below_pool),
     ("new voice: pool H+F keeps at least 0.9 of its gain", claim_new_voice),
+    ("the stranger (issue 34): pool H+F keeps at least 0.9 of its gain, default teacher and p = 1", claim_stranger),
     ("difficulty: the gain rises, then declines with difficulty", claim_difficulty),
     ("hindsight: template H corrects a navigation mistake more often", claim_hindsight),
 )
