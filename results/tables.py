@@ -136,6 +136,13 @@ def voice_runs():
             yield name, results, rob
 
 
+def clear_gain(rob: dict) -> bool:
+    """A setting's robustness entry has a gain over no language on the own split to keep: its 95%
+    interval above 0 and its fraction defined."""
+    gain = rob["gain_own"]
+    return gain["mean"] - gain["ci95"] > 0 and rob.get("fraction") is not None
+
+
 def in_voices_family(name: str) -> bool:
     """A folder of voices_table (it has a table of its own)."""
     return name.startswith("voice-") and name.endswith(tuple(VOICE_SUFFIXES))
@@ -179,9 +186,7 @@ def voice_settings_table() -> list[str]:
             both = f"{r['success_own']['mean']:.2f} / {r['success_voice']['mean']:.2f}"
             if setting == "none":
                 return both
-            gain = r["gain_own"]
-            clear = gain["mean"] - gain["ci95"] > 0 and r.get("fraction") is not None
-            return both + (f" ({r['fraction']:.2f})" if clear else " (no clear gain)")
+            return both + (f" ({r['fraction']:.2f})" if clear_gain(r) else " (no clear gain)")
 
         silence = results.get("train_silence", 0)
         rows.append(((results["env"], silence),
@@ -198,13 +203,13 @@ def options_table() -> list[str]:
     default = "paper default (clean sentences)"
     runs = [(f, default) for f in sorted(HERE.glob("rq1-*/results.json"))]
     runs += [(f, None) for f in sorted(HERE.glob("voice-*/results.json"))]
-    first = [run for run in robustness_runs() if run[3:] == ("first voice", "default")]
-    first = [(name, results, rob) for name, results, rob, _, _ in first if not in_voices_family(name)]
+    first = {name for name, _, _, voice, teacher in robustness_runs()
+             if (voice, teacher) == ("first voice", "default") and not in_voices_family(name)}
     rows = []
     for folder, label in runs:
         results, info = load(folder.parent.name)
         rob = (results.get("robustness") or {}).get("pool_hf")
-        if rob is None or variant(results) or (folder.parent.name, results, results["robustness"]) not in first:
+        if rob is None or variant(results) or folder.parent.name not in first:
             continue
         if label is None:
             label = training_options(results) or default
@@ -570,7 +575,7 @@ def claim_new_voice(env, silence):
     results, rob = max(runs, key=lambda run: len(run[0]["seeds"]) * run[0]["eval_episodes"])
     pool = rob["pool_hf"]
     gain = pool["gain_own"]
-    if gain["mean"] - gain["ci95"] <= 0 or pool["fraction"] is None:
+    if not clear_gain(pool):
         return results, f"no clear gain to keep (gain over no language on the own split {gain['mean']:+.2f} ± {gain['ci95']:.2f})"
     return results, f"{'holds' if pool['fraction'] >= 0.9 else 'fails'} (robustness fraction {pool['fraction']:.2f})"
 
@@ -586,7 +591,7 @@ def claim_stranger(env, silence):
     for results, teacher in zip(found, ("default", "p = 1")):
         pool = results["robustness"]["pool_hf"]
         gain = pool["gain_own"]
-        if gain["mean"] - gain["ci95"] <= 0 or pool["fraction"] is None:
+        if not clear_gain(pool):
             verdicts.append((None, f"{teacher}: no clear gain ({gain['mean']:+.2f} ± {gain['ci95']:.2f})"))
         else:
             verdicts.append((pool["fraction"] >= 0.9, f"{teacher}: {pool['fraction']:.2f}"))
