@@ -18,6 +18,8 @@ def test_reset_is_reproducible_and_the_goal_is_hidden():
     assert info_a["expert_length"] == info_b["expert_length"]
     assert obs_a.shape == (2,)  # the agent's position only
     assert info_a["hindsight"] is None and info_a["foresight"].key == "move"
+    agent, goal = a.agent.tolist(), a.goal.tolist()
+    assert info_a["summary"] == f"agent at ({agent[0]}, {agent[1]}), goal at ({goal[0]}, {goal[1]})"
 
 
 def test_expert_reaches_the_goal_in_expert_length_steps():

@@ -32,7 +32,7 @@ class ToyEnv(gym.Env):
         expert = None if done else expert_action(self.agent, self.goal)
         return {
             "task": TASK, "expert_action": expert, "hindsight": said, "foresight": foresight(expert),
-            "success": done, "summary": f"agent at {tuple(self.agent)}, goal at {tuple(self.goal)}",
+            "success": done, "summary": f"agent at {tuple(self.agent.tolist())}, goal at {tuple(self.goal.tolist())}",
         }
 
     def reset(self, *, seed: int | None = None, options: Mapping | None = None):
