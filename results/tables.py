@@ -243,8 +243,9 @@ def voices_table() -> list[str]:
     (one row per family of voice-* folders): success ± CI, then (the robustness fraction: the
     gain over no language kept under that voice, and the range of the per-seed fractions). The
     folders of a row evaluated the same agents: their own-split successes must agree."""
-    out = ["| environment | train silence | option | teacher | no language, own split | pool H+F, own split "
-           "| pool H+F, first voice (kept) | pool H+F, stranger (kept) | folder |", "|---" * 9 + "|"]
+    out = ["| environment | train silence | option | teacher | runs x episodes | no language, own split "
+           "| pool H+F, own split | pool H+F, first voice (kept) | pool H+F, stranger (kept) | folder |",
+           "|---" * 10 + "|"]
     families: dict[tuple[str, str], dict[str, tuple[str, dict, dict]]] = {}
     for name, results, rob, voice, teacher in robustness_runs():
         if not in_voices_family(name):
@@ -270,7 +271,7 @@ def voices_table() -> list[str]:
         rows.append(((results["env"], results.get("train_silence", 0), option != training_label({}), option,
                       teacher != "default", teacher),
                      f"| {env_label(results)} | {results.get('train_silence', 0)} | {option} | {teacher} "
-                     f"| {none['mean']:.2f} ± {none['ci95']:.2f} | {pool['mean']:.2f} ± {pool['ci95']:.2f} | "
+                     f"| {size(results)} | {none['mean']:.2f} ± {none['ci95']:.2f} | {pool['mean']:.2f} ± {pool['ci95']:.2f} | "
                      + " | ".join(cells) + f" | {where(*names)} |"))
     return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
 
