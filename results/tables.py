@@ -596,9 +596,9 @@ def claim_stranger(env, silence):
             verdicts.append((None, f"{teacher}: no clear gain ({gain['mean']:+.2f} ± {gain['ci95']:.2f})"))
         else:
             verdicts.append((pool["fraction"] >= 0.9, f"{teacher}: {pool['fraction']:.2f}"))
-    held = [ok for ok, _ in verdicts]
-    verdict = ("no clear gain to keep" if None in held else "holds" if all(held) else
-               "fails" if not any(held) else f"holds under the {'default teacher' if held[0] else 'p = 1 teacher'} only")
+    held = [ok for ok, _ in verdicts if ok is not None]  # a teacher without a clear gain has nothing to keep
+    verdict = ("no clear gain to keep" if not held else "holds" if all(held) else "fails" if not any(held) else
+               f"holds under the {'default teacher' if verdicts[0][0] else 'p = 1 teacher'} only")
     return found[0], f"{verdict} ({'; '.join(text for _, text in verdicts)})"
 
 

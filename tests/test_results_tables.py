@@ -117,3 +117,28 @@ def test_voices_table_pairs_a_family_and_refuses_a_mismatch(tmp_path):
     path.write_text(json.dumps(dict(results, voice_pool="envs/messenger/pool_eval_voice.json")))
     with pytest.raises(SystemExit, match="not what its name says"):
         tables.voices_table()
+
+
+def test_stranger_claim_judges_only_the_teachers_with_a_gain(tmp_path):
+    """Without a clear gain under one teacher the verdict is the other teacher's, not "no clear gain"."""
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    tables = load_tables(copy)
+
+    def change(suffix: str, **entry) -> None:
+        path = copy / f"voice-messenger{suffix}" / "results.json"
+        results = json.loads(path.read_text())
+        results["robustness"]["pool_hf"].update(entry)
+        path.write_text(json.dumps(results))
+        tables._load.cache_clear()
+
+    gain = {"mean": 0.3, "ci95": 0.1}
+    change("-stranger", gain_own=gain, fraction=0.95)
+    change("-p1-stranger", gain_own=gain, fraction=0.5)
+    assert tables.claim_stranger("messenger", 0.0)[1] == "holds under the default teacher only (default: 0.95; p = 1: 0.50)"
+    change("-stranger", gain_own={"mean": 0.05, "ci95": 0.1})  # the default teacher's gain: not clear
+    assert tables.claim_stranger("messenger", 0.0)[1] == "fails (default: no clear gain (+0.05 ± 0.10); p = 1: 0.50)"
+    change("-p1-stranger", fraction=0.9)
+    assert tables.claim_stranger("messenger", 0.0)[1] == "holds (default: no clear gain (+0.05 ± 0.10); p = 1: 0.90)"
+    change("-p1-stranger", gain_own={"mean": 0.0, "ci95": 0.1})
+    assert tables.claim_stranger("messenger", 0.0)[1].startswith("no clear gain to keep")
