@@ -136,6 +136,12 @@ def voice_runs():
             yield name, results, rob
 
 
+def kept(fraction: float) -> str:
+    """A robustness fraction to two decimals, to three where two would round it onto the 0.9 target
+    (0.897 is not 0.90)."""
+    return f"{fraction:.3f}" if 0.895 <= fraction < 0.905 else f"{fraction:.2f}"
+
+
 def clear_gain(rob: dict) -> bool:
     """A setting's robustness entry has a gain over no language on the own split to keep: its 95%
     interval above 0 and its fraction defined."""
@@ -158,7 +164,7 @@ def voice_table() -> list[str]:
     for name, results, rob in voice_runs():
         none, pool = rob["none"], rob["pool_hf"]
         pair = lambda a, b: f"{a['mean']:.2f} ± {a['ci95']:.2f} / {b['mean']:.2f} ± {b['ci95']:.2f}"
-        fraction = "undefined (no gain on the own split)" if pool["fraction"] is None else f"{pool['fraction']:.2f}"
+        fraction = "undefined (no gain on the own split)" if pool["fraction"] is None else kept(pool['fraction'])
         silence = results.get("train_silence", 0)
         rows.append(((results["env"], silence),
                      f"| {env_label(results)} | {silence} | {pair(none['success_own'], none['success_voice'])} | "
@@ -186,7 +192,7 @@ def voice_settings_table() -> list[str]:
             both = f"{r['success_own']['mean']:.2f} / {r['success_voice']['mean']:.2f}"
             if setting == "none":
                 return both
-            return both + (f" ({r['fraction']:.2f})" if clear_gain(r) else " (no clear gain)")
+            return both + (f" ({kept(r['fraction'])})" if clear_gain(r) else " (no clear gain)")
 
         silence = results.get("train_silence", 0)
         rows.append(((results["env"], silence),
@@ -213,7 +219,7 @@ def options_table() -> list[str]:
             continue
         if label is None:
             label = training_options(results) or default
-        fraction = "undefined" if rob["fraction"] is None else f"{rob['fraction']:.2f}"
+        fraction = "undefined" if rob["fraction"] is None else kept(rob['fraction'])
         own, voice = rob["success_own"], rob["success_voice"]
         silence = results.get("train_silence", 0)
         rows.append((results["env"], silence, label != default,
@@ -226,7 +232,7 @@ def options_table() -> list[str]:
 def retention(rob: dict) -> str:
     """Pool H+F's success under a voice, its robustness fraction and the per-seed fractions' range."""
     voice, seeds = rob["success_voice"], [f for f in rob.get("fraction_per_seed") or [] if f is not None]
-    fraction = "undefined" if rob["fraction"] is None else f"{rob['fraction']:.2f}"
+    fraction = "undefined" if rob["fraction"] is None else kept(rob['fraction'])
     spread = f", seeds {min(seeds):.2f} to {max(seeds):.2f}" if seeds and rob["fraction"] is not None else ""
     return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} ({fraction}{spread})"
 
@@ -578,7 +584,7 @@ def claim_new_voice(env, silence):
     gain = pool["gain_own"]
     if not clear_gain(pool):
         return results, f"no clear gain to keep (gain over no language on the own split {gain['mean']:+.2f} ± {gain['ci95']:.2f})"
-    return results, f"{'holds' if pool['fraction'] >= 0.9 else 'fails'} (robustness fraction {pool['fraction']:.2f})"
+    return results, f"{'holds' if pool['fraction'] >= 0.9 else 'fails'} (robustness fraction {kept(pool['fraction'])})"
 
 
 def claim_stranger(env, silence):
@@ -595,7 +601,7 @@ def claim_stranger(env, silence):
         if not clear_gain(pool):
             verdicts.append((None, f"{teacher}: no clear gain ({gain['mean']:+.2f} ± {gain['ci95']:.2f})"))
         else:
-            verdicts.append((pool["fraction"] >= 0.9, f"{teacher}: {pool['fraction']:.2f}"))
+            verdicts.append((pool["fraction"] >= 0.9, f"{teacher}: {kept(pool['fraction'])}"))
     held = [ok for ok, _ in verdicts if ok is not None]  # a teacher without a clear gain has nothing to keep
     verdict = ("no clear gain to keep" if not held else "holds" if all(held) else "fails" if not any(held) else
                f"holds under the {'default teacher' if verdicts[0][0] else 'p = 1 teacher'} only")

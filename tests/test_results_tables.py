@@ -139,6 +139,6 @@ def test_stranger_claim_judges_only_the_teachers_with_a_gain(tmp_path):
     change("-stranger", gain_own={"mean": 0.05, "ci95": 0.1})  # the default teacher's gain: not clear
     assert tables.claim_stranger("messenger", 0.0)[1] == "fails (default: no clear gain (+0.05 ± 0.10); p = 1: 0.50)"
     change("-p1-stranger", fraction=0.9)
-    assert tables.claim_stranger("messenger", 0.0)[1] == "holds (default: no clear gain (+0.05 ± 0.10); p = 1: 0.90)"
+    assert tables.claim_stranger("messenger", 0.0)[1] == "holds (default: no clear gain (+0.05 ± 0.10); p = 1: 0.900)"
     change("-p1-stranger", gain_own={"mean": 0.0, "ci95": 0.1})
     assert tables.claim_stranger("messenger", 0.0)[1].startswith("no clear gain to keep")
