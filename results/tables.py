@@ -232,9 +232,11 @@ def options_table() -> list[str]:
 def retention(rob: dict) -> str:
     """Pool H+F's success under a voice, its robustness fraction and the per-seed fractions' range."""
     voice, seeds = rob["success_voice"], [f for f in rob.get("fraction_per_seed") or [] if f is not None]
-    fraction = "undefined" if rob["fraction"] is None else kept(rob['fraction'])
-    spread = f", seeds {min(seeds):.2f} to {max(seeds):.2f}" if seeds and rob["fraction"] is not None else ""
-    return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} ({fraction}{spread})"
+    if not clear_gain(rob):  # a fraction of a gain within its interval of 0 says nothing
+        gain = rob["gain_own"]
+        return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} (no clear gain to keep: {gain['mean']:+.2f} ± {gain['ci95']:.2f})"
+    spread = f", seeds {min(seeds):.2f} to {max(seeds):.2f}" if seeds else ""
+    return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} ({kept(rob['fraction'])}{spread})"
 
 
 # The folders of voices_table: voice-<env>[-s0.7][-<option>]<suffix>, the suffix naming the voice
@@ -276,7 +278,7 @@ def voices_table() -> list[str]:
                  for v in VOICE_FILES.values()]
         rows.append(((results["env"], results.get("train_silence", 0), option != training_label({}), option,
                       teacher != "default", teacher),
-                     f"| {env_label(results)} | {results.get('train_silence', 0)} | {option} | {teacher} "
+                     f"| {results['env']} | {results.get('train_silence', 0)} | {option} | {teacher} "
                      f"| {size(results)} | {none['mean']:.2f} ± {none['ci95']:.2f} | {pool['mean']:.2f} ± {pool['ci95']:.2f} | "
                      + " | ".join(cells) + f" | {where(*names)} |"))
     return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
