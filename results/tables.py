@@ -136,10 +136,19 @@ def voice_runs():
             yield name, results, rob
 
 
+KEEP = 0.9  # the share of its gain over no language a robust agent keeps under a new voice (claims)
+
+
 def kept(fraction: float) -> str:
-    """A robustness fraction to two decimals, to three where two would round it onto the 0.9 target
-    (0.897 is not 0.90)."""
-    return f"{fraction:.3f}" if 0.895 <= fraction < 0.905 else f"{fraction:.2f}"
+    """A robustness fraction to two decimals, to three where two would round it onto the KEEP
+    target (0.897 is not 0.90)."""
+    return f"{fraction:.3f}" if KEEP - 0.005 <= fraction < KEEP + 0.005 else f"{fraction:.2f}"
+
+
+def gain_text(rob: dict) -> str:
+    """A robustness entry's gain over no language on the own split: "+0.10 ± 0.13"."""
+    gain = rob["gain_own"]
+    return f"{gain['mean']:+.2f} ± {gain['ci95']:.2f}"
 
 
 def clear_gain(rob: dict) -> bool:
@@ -233,8 +242,7 @@ def retention(rob: dict) -> str:
     """Pool H+F's success under a voice, its robustness fraction and the per-seed fractions' range."""
     voice, seeds = rob["success_voice"], [f for f in rob.get("fraction_per_seed") or [] if f is not None]
     if not clear_gain(rob):  # a fraction of a gain within its interval of 0 says nothing
-        gain = rob["gain_own"]
-        return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} (no clear gain to keep: {gain['mean']:+.2f} ± {gain['ci95']:.2f})"
+        return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} (no clear gain to keep: {gain_text(rob)})"
     spread = f", seeds {min(seeds):.2f} to {max(seeds):.2f}" if seeds else ""
     return f"{voice['mean']:.2f} ± {voice['ci95']:.2f} ({kept(rob['fraction'])}{spread})"
 
@@ -583,10 +591,9 @@ def claim_new_voice(env, silence):
         return None
     results, rob = max(runs, key=lambda run: len(run[0]["seeds"]) * run[0]["eval_episodes"])
     pool = rob["pool_hf"]
-    gain = pool["gain_own"]
     if not clear_gain(pool):
-        return results, f"no clear gain to keep (gain over no language on the own split {gain['mean']:+.2f} ± {gain['ci95']:.2f})"
-    return results, f"{'holds' if pool['fraction'] >= 0.9 else 'fails'} (robustness fraction {kept(pool['fraction'])})"
+        return results, f"no clear gain to keep (gain over no language on the own split {gain_text(pool)})"
+    return results, f"{'holds' if pool['fraction'] >= KEEP else 'fails'} (robustness fraction {kept(pool['fraction'])})"
 
 
 def claim_stranger(env, silence):
@@ -599,11 +606,10 @@ def claim_stranger(env, silence):
     verdicts = []
     for results, teacher in zip(found, ("default", "p = 1")):
         pool = results["robustness"]["pool_hf"]
-        gain = pool["gain_own"]
         if not clear_gain(pool):
-            verdicts.append((None, f"{teacher}: no clear gain ({gain['mean']:+.2f} ± {gain['ci95']:.2f})"))
+            verdicts.append((None, f"{teacher}: no clear gain ({gain_text(pool)})"))
         else:
-            verdicts.append((pool["fraction"] >= 0.9, f"{teacher}: {kept(pool['fraction'])}"))
+            verdicts.append((pool["fraction"] >= KEEP, f"{teacher}: {kept(pool['fraction'])}"))
     held = [ok for ok, _ in verdicts if ok is not None]  # a teacher without a clear gain has nothing to keep
     verdict = ("no clear gain to keep" if not held else "holds" if all(held) else "fails" if not any(held) else
                f"holds under the {'default teacher' if verdicts[0][0] else 'p = 1 teacher'} only")
