@@ -553,8 +553,9 @@ def claim_corrupted(env, silence):
                      f"vs no language {none['success_mean']:.2f})")
 
 
-def aligned_rows(env, silence):
-    results = loaded(folder_name("aligned", env, silence))
+def aligned_rows(env, silence, rq=1):
+    """The aligned folder of RQ1 (``aligned-homegrid``) or of RQ2 (``aligned-messenger-rq2``)."""
+    results = loaded(folder_name("aligned", env, silence) + ("-rq2" if rq == 2 else ""))
     if results is None:
         return None, None, None, None
     rows = {(r["setting"], r["evaluation"]): r for r in results["rows"]}
@@ -563,8 +564,8 @@ def aligned_rows(env, silence):
     return results, rows, aligned, online
 
 
-def claim_aligned_improves(env, silence):
-    results, rows, aligned, online = aligned_rows(env, silence)
+def claim_aligned_improves(env, silence, rq=1):
+    results, rows, aligned, online = aligned_rows(env, silence, rq)
     if results is None:
         return None
     settings = [s for s, e in rows if e == aligned and s != "none"]
@@ -574,8 +575,8 @@ def claim_aligned_improves(env, silence):
         f"; not {LABELS[s]} ({rows[s, online]['success_mean']:.2f} -> {rows[s, aligned]['success_mean']:.2f})" for s in worse)
 
 
-def claim_aligned_below_pool(env, silence):
-    results, rows, aligned, online = aligned_rows(env, silence)
+def claim_aligned_below_pool(env, silence, rq=1):
+    results, rows, aligned, online = aligned_rows(env, silence, rq)
     if results is None:
         return None
     best = max((s for s, e in rows if e == aligned and s != "pool_hf"), key=lambda s: rows[s, aligned]["success_mean"])
@@ -648,8 +649,12 @@ CLAIMS = (
     ("frequency: success rises with p", claim_frequency_rises),
     ("frequency: at p = 0 pool H+F about no language", claim_frequency_p0_about_none),
     ("corrupted: disturbed pool H+F beats no language", claim_corrupted),
-    ("aligned: aligning the language improves every type", claim_aligned_improves),
-    ("aligned: no aligned setting beats pool H+F under the online teacher", claim_aligned_below_pool),
+    ("aligned, RQ1: aligning the language improves every type", claim_aligned_improves),
+    ("aligned, RQ1: no aligned setting beats pool H+F under the online teacher", claim_aligned_below_pool),
+    ("aligned, RQ2: aligned adaptation and evaluation improve every type",
+     lambda env, silence: claim_aligned_improves(env, silence, rq=2)),
+    ("aligned, RQ2: no aligned setting beats pool H+F under the online teacher",
+     lambda env, silence: claim_aligned_below_pool(env, silence, rq=2)),
     ("new voice: pool H+F keeps at least 0.9 of its gain", claim_new_voice),
     ("the stranger (issue 34): pool H+F keeps at least 0.9 of its gain, default teacher and p = 1", claim_stranger),
     ("difficulty: the gain rises, then declines with difficulty", claim_difficulty),

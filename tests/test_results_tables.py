@@ -142,3 +142,23 @@ def test_stranger_claim_judges_only_the_teachers_with_a_gain(tmp_path):
     assert tables.claim_stranger("messenger", 0.0)[1] == "holds (default: no clear gain (+0.05 ± 0.10); p = 1: 0.900)"
     change("-p1-stranger", gain_own={"mean": 0.0, "ci95": 0.1})
     assert tables.claim_stranger("messenger", 0.0)[1].startswith("no clear gain to keep")
+
+
+def test_aligned_claims_read_rq2_from_its_own_folder(tmp_path):
+    """The RQ2 rows judge aligned-messenger-rq2 (RQ1's rows judge aligned-messenger): an online
+    pool H+F above every aligned setting turns the RQ2 verdict, and RQ1's stays as it was."""
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    tables = load_tables(copy)
+    rq1_before = tables.claim_aligned_below_pool("messenger", 0.0)[1]
+    assert tables.claim_aligned_below_pool("messenger", 0.0, rq=2)[1].startswith("fails")
+    path = copy / "aligned-messenger-rq2" / "results.json"
+    results = json.loads(path.read_text())
+    for row in results["rows"]:
+        if (row["setting"], row["evaluation"]) == ("pool_hf", "simulated-human"):
+            row.update(success_mean=0.99, success_ci95=0.01)
+    path.write_text(json.dumps(results))
+    tables._load.cache_clear()
+    assert tables.claim_aligned_below_pool("messenger", 0.0, rq=2)[1].startswith("holds (pool H+F online 0.99")
+    assert tables.claim_aligned_below_pool("messenger", 0.0)[1] == rq1_before
+    assert tables.claim_aligned_below_pool("homegrid", 0.0, rq=2) is None  # not run: no such folder
