@@ -604,17 +604,20 @@ def claim_stranger(env, silence):
     found = [loaded(family + suffix) for suffix in ("-stranger", "-p1-stranger")]
     if None in found:
         return None
+    mixed = len({size(results) for results in found}) > 1  # then each teacher's figure says its own size
     verdicts = []
     for results, teacher in zip(found, ("default", "p = 1")):
         pool = results["robustness"]["pool_hf"]
+        below = f" [{size(results)}]" if mixed and size(results) != "5 x 100" else ""
         if not clear_gain(pool):
-            verdicts.append((None, f"{teacher}: no clear gain ({gain_text(pool)})"))
+            verdicts.append((None, f"{teacher}: no clear gain ({gain_text(pool)}){below}"))
         else:
-            verdicts.append((pool["fraction"] >= KEEP, f"{teacher}: {kept(pool['fraction'])}"))
+            verdicts.append((pool["fraction"] >= KEEP, f"{teacher}: {kept(pool['fraction'])}{below}"))
     held = [ok for ok, _ in verdicts if ok is not None]  # a teacher without a clear gain has nothing to keep
     verdict = ("no clear gain to keep" if not held else "holds" if all(held) else "fails" if not any(held) else
                f"holds under the {'default teacher' if verdicts[0][0] else 'p = 1 teacher'} only")
-    return found[0], f"{verdict} ({'; '.join(text for _, text in verdicts)})"
+    protocol = [results for results in found if size(results) == "5 x 100"]
+    return (protocol[0] if mixed and protocol else found[0]), f"{verdict} ({'; '.join(text for _, text in verdicts)})"
 
 
 def claim_difficulty(env, silence):

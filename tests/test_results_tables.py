@@ -162,3 +162,21 @@ def test_aligned_claims_read_rq2_from_its_own_folder(tmp_path):
     assert tables.claim_aligned_below_pool("messenger", 0.0, rq=2)[1].startswith("holds (pool H+F online 0.99")
     assert tables.claim_aligned_below_pool("messenger", 0.0)[1] == rq1_before
     assert tables.claim_aligned_below_pool("homegrid", 0.0, rq=2) is None  # not run: no such folder
+
+
+def test_stranger_claim_labels_each_teacher_below_the_protocol(tmp_path):
+    """A family whose two teachers ran at different sizes labels the smaller one in its own figure,
+    not the whole cell by the first folder's size."""
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    tables = load_tables(copy)
+    for suffix, episodes in (("-stranger", 100), ("-p1-stranger", 20)):
+        path = copy / f"voice-messenger{suffix}" / "results.json"
+        path.write_text(json.dumps(dict(json.loads(path.read_text()), eval_episodes=episodes)))
+    tables._load.cache_clear()
+    cell = tables.verdict_cell(tables.claim_stranger, "messenger", 0.0)
+    assert cell.endswith("p = 1: 0.55 [5 x 20])") and cell.count("[5 x 20]") == 1
+    path = copy / "voice-messenger-stranger" / "results.json"
+    path.write_text(json.dumps(dict(json.loads(path.read_text()), eval_episodes=20)))
+    tables._load.cache_clear()
+    assert tables.verdict_cell(tables.claim_stranger, "messenger", 0.0).endswith("p = 1: 0.55) [5 x 20]")
