@@ -616,8 +616,8 @@ def claim_stranger(env, silence):
     held = [ok for ok, _ in verdicts if ok is not None]  # a teacher without a clear gain has nothing to keep
     verdict = ("no clear gain to keep" if not held else "holds" if all(held) else "fails" if not any(held) else
                f"holds under the {'default teacher' if verdicts[0][0] else 'p = 1 teacher'} only")
-    protocol = [results for results in found if size(results) == "5 x 100"]
-    return (protocol[0] if mixed and protocol else found[0]), f"{verdict} ({'; '.join(text for _, text in verdicts)})"
+    protocol = [results for results in found if size(results) == "5 x 100"]  # the cell's label: the larger run's
+    return (protocol or found)[0], f"{verdict} ({'; '.join(text for _, text in verdicts)})"
 
 
 def claim_difficulty(env, silence):
