@@ -67,8 +67,7 @@ def variant(results: dict, command: str = "") -> str:
 def env_label(results: dict) -> str:
     """The environment, with " (S x E)" where the run used fewer than the paper's 5 seeds x 100
     episodes (tables without a runs x episodes column)."""
-    runs, episodes = len(results["seeds"]), results["eval_episodes"]
-    return results["env"] + ("" if (runs, episodes) == (5, 100) else f" ({runs} x {episodes})")
+    return results["env"] + ("" if at_protocol(results) else f" ({size(results)})")
 
 
 def rq1_table() -> list[str]:
@@ -437,6 +436,11 @@ def size(results: dict) -> str:
     return f"{len(results['seeds'])} x {results.get('eval_episodes', results.get('runs_per_mistake'))}"
 
 
+def at_protocol(results: dict) -> bool:
+    """The paper's 5 runs x 100 episodes (probes)."""
+    return size(results) == "5 x 100"
+
+
 def stat(row: dict, metric: str = "success") -> tuple[float, float]:
     return row[f"{metric}_mean"], row[f"{metric}_ci95"]
 
@@ -608,7 +612,7 @@ def claim_stranger(env, silence):
     verdicts = []
     for results, teacher in zip(found, ("default", "p = 1")):
         pool = results["robustness"]["pool_hf"]
-        below = f" [{size(results)}]" if mixed and size(results) != "5 x 100" else ""
+        below = "" if at_protocol(results) or not mixed else f" [{size(results)}]"
         if not clear_gain(pool):
             verdicts.append((None, f"{teacher}: no clear gain ({gain_text(pool)}){below}"))
         else:
@@ -616,7 +620,7 @@ def claim_stranger(env, silence):
     held = [ok for ok, _ in verdicts if ok is not None]  # a teacher without a clear gain has nothing to keep
     verdict = ("no clear gain to keep" if not held else "holds" if all(held) else "fails" if not any(held) else
                f"holds under the {'default teacher' if verdicts[0][0] else 'p = 1 teacher'} only")
-    protocol = [results for results in found if size(results) == "5 x 100"]  # the cell's label: the larger run's
+    protocol = [results for results in found if at_protocol(results)]  # the cell's label: the larger run's
     return (protocol or found)[0], f"{verdict} ({'; '.join(text for _, text in verdicts)})"
 
 
@@ -671,7 +675,7 @@ def verdict_cell(rule, env: str, silence: float) -> str:
     if found is None:
         return "not run"
     results, text = found
-    return text if size(results) == "5 x 100" else f"{text} [{size(results)}]"
+    return text if at_protocol(results) else f"{text} [{size(results)}]"
 
 
 def claims_table() -> list[str]:
