@@ -252,15 +252,10 @@ VOICE_SUFFIXES = {"-p1-stranger": ("stranger", "p = 1"), "-p1": ("first voice", 
                   "-stranger": ("stranger", "default"), "-first": ("first voice", "default")}
 
 
-def voices_table() -> list[str]:
-    """Pool H+F under its own test split, the first voice and the stranger, with the default
-    teacher and with feedback at every step (p = 1), per environment, train silence and option
-    (one row per family of voice-* folders): success ± CI, then (the robustness fraction: the
-    gain over no language kept under that voice, and the range of the per-seed fractions). The
-    folders of a row evaluated the same agents: their own-split successes must agree."""
-    out = ["| environment | train silence | option | teacher | runs x episodes | no language, own split "
-           "| pool H+F, own split | pool H+F, first voice (kept) | pool H+F, stranger (kept) | folder |",
-           "|---" * 10 + "|"]
+def voice_families() -> dict[tuple[str, str], dict[str, tuple[str, dict, dict]]]:
+    """The voices_table folders by (family, teacher): {voice: (folder, robustness, results)}. A
+    folder must hold what its name says, and the folders of a family and teacher must agree on the
+    own-split successes (they evaluated the same agents)."""
     families: dict[tuple[str, str], dict[str, tuple[str, dict, dict]]] = {}
     for name, results, rob, voice, teacher in robustness_runs():
         if not in_voices_family(name):
@@ -270,13 +265,26 @@ def voices_table() -> list[str]:
             raise SystemExit(f"error: results/{name}/ holds the {voice} under the {teacher} teacher, not what "
                              f"its name says ({VOICE_SUFFIXES[suffix]}): rename the folder")
         families.setdefault((name[: -len(suffix)], teacher), {})[voice] = (name, rob, results)
-    rows = []
-    for (family, teacher), voices in families.items():
-        names = [voices[v][0] for v in VOICE_FILES.values() if v in voices]
+    for voices in families.values():
         own = {tuple(round(voices[v][1][s]["success_own"]["mean"], 6) for s in ("none", "pool_hf")) for v in voices}
         if len(own) > 1:
+            names = [voices[v][0] for v in VOICE_FILES.values() if v in voices]
             raise SystemExit(f"error: {', '.join(names)} disagree on the own-split successes ({sorted(own)}): "
                              "they did not evaluate the same agents; run them again from one commit")
+    return families
+
+
+def voices_table() -> list[str]:
+    """Pool H+F under its own test split, the first voice and the stranger, with the default
+    teacher and with feedback at every step (p = 1), per environment, train silence and option
+    (one row per family of voice-* folders): success ± CI, then (the robustness fraction: the
+    gain over no language kept under that voice, and the range of the per-seed fractions)."""
+    out = ["| environment | train silence | option | teacher | runs x episodes | no language, own split "
+           "| pool H+F, own split | pool H+F, first voice (kept) | pool H+F, stranger (kept) | folder |",
+           "|---" * 10 + "|"]
+    rows = []
+    for (family, teacher), voices in voice_families().items():
+        names = [voices[v][0] for v in VOICE_FILES.values() if v in voices]
         name, rob, results = next(iter(voices.values()))
         none, pool = rob["none"]["success_own"], rob["pool_hf"]["success_own"]
         option = training_label(results)
@@ -289,6 +297,61 @@ def voices_table() -> list[str]:
                      f"| {size(results)} | {none['mean']:.2f} ± {none['ci95']:.2f} | {pool['mean']:.2f} ± {pool['ci95']:.2f} | "
                      + " | ".join(cells) + f" | {where(*names)} |"))
     return out + [r for _, r in sorted(rows, key=lambda r: r[0])]
+
+
+TEACHERS = ("default", "p = 1")
+
+
+def target_table() -> list[str]:
+    """Issue 34's target for each training option and train silence, per environment: under the
+    stranger, pool H+F keeps at least KEEP of its gain over no language at both teachers (where it
+    has a clear gain), and its own-split success is not below the interval of the paper's training
+    (the same environment, train silence and teacher). From the voices_table folders, the largest
+    run of each; a cell says "meets", or what misses, or which teacher was not run."""
+    default = training_label({})
+    runs: dict[tuple[str, float, str], dict[str, dict]] = {}
+    for (_, teacher), voices in voice_families().items():
+        if "stranger" in voices:
+            _, rob, results = voices["stranger"]
+            key = (results["env"], float(results.get("train_silence", 0)), training_label(results))
+            best = runs.setdefault(key, {}).get(teacher)
+            if best is None or len(results["seeds"]) * results["eval_episodes"] > len(best["seeds"]) * best["eval_episodes"]:
+                runs[key][teacher] = results
+    envs = sorted(ENVS)
+    out = ["| train silence | option | " + " | ".join(envs) + " | all four |", "|---" * (len(envs) + 3) + "|"]
+    for silence, option in sorted({(s, o) for _, s, o in runs}, key=lambda k: (k[0], k[1] != default, k[1])):
+        cells = [target_cell(runs.get((env, silence, option), {}), runs.get((env, silence, default), {})) for env in envs]
+        verdict = "meets" if all(c.startswith("meets") for c in cells) else "no"
+        out.append(f"| {silence:g} | {option} | " + " | ".join(cells) + f" | {verdict} |")
+    return out
+
+
+def target_cell(found: dict[str, dict], paper: dict[str, dict]) -> str:
+    """One target_table cell: an option's stranger runs by teacher against the paper training's,
+    "meets" / "misses" / "incomplete", then each teacher's share of the gain kept and any own-split
+    loss beyond the paper's interval."""
+    if not found:
+        return "not run"
+    parts, missed = [], False
+    for teacher in TEACHERS:
+        results = found.get(teacher)
+        if results is None:
+            parts.append(f"{teacher}: not run")
+            continue
+        pool = results["robustness"]["pool_hf"]
+        text = f"keeps {kept(pool['fraction'])}" if clear_gain(pool) else "no clear gain"
+        missed |= clear_gain(pool) and pool["fraction"] < KEEP
+        own, base = pool["success_own"], paper.get(teacher)
+        if base is None:
+            text += ", no paper run to compare its own split with"
+        else:
+            base = base["robustness"]["pool_hf"]["success_own"]
+            if own["mean"] < base["mean"] - base["ci95"]:
+                text += f", own split {own['mean']:.2f} below the paper's {base['mean']:.2f} ± {base['ci95']:.2f}"
+                missed = True
+        parts.append(f"{teacher}{'' if at_protocol(results) else f' [{size(results)}]'}: {text}")
+    verdict = "misses" if missed else "meets" if len(found) == len(TEACHERS) else "incomplete"
+    return f"{verdict} ({'; '.join(parts)})"
 
 
 def difficulty_table() -> list[str]:
@@ -703,7 +766,7 @@ def headline_table() -> list[str]:
 
 TABLES = {
     "rq1": rq1_table, "voice": voice_table, "voice-settings": voice_settings_table, "options": options_table,
-    "voices": voices_table,
+    "voices": voices_table, "target": target_table,
     "rq2": rq2_table, "rq2-return": lambda: rq2_table("return"),
     "frequency": lambda: line_table("frequency", "p"), "corrupted": lambda: line_table("corrupted", "condition"),
     "aligned": aligned_table, "difficulty": difficulty_table, "hindsight": hindsight_table,

@@ -180,3 +180,34 @@ def test_stranger_claim_labels_each_teacher_below_the_protocol(tmp_path):
     path.write_text(json.dumps(dict(json.loads(path.read_text()), eval_episodes=20)))
     tables._load.cache_clear()
     assert tables.verdict_cell(tables.claim_stranger, "messenger", 0.0).endswith("p = 1: 0.55) [5 x 20]")
+
+
+def test_target_cell_misses_on_a_lost_share_or_own_split_and_waits_for_both_teachers(tmp_path):
+    """An option meets the target in an environment only with both teachers run, at least KEEP of
+    a clear gain kept under each, and its own split not below the paper training's interval."""
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    tables = load_tables(copy)
+    option = "voice-messenger-s0.7-trainvoice"
+
+    def messenger_cell() -> str:
+        tables._load.cache_clear()
+        row = next(r for r in tables.target_table() if r.startswith("| 0.7 | --train-voice pool_eval_voice.json |"))
+        return row.split(" | ")[2 + sorted(tables.ENVS).index("messenger")]
+
+    def change(suffix: str, **entry) -> None:
+        path = copy / f"{option}{suffix}" / "results.json"
+        results = json.loads(path.read_text())
+        for key, value in entry.items():
+            results["robustness"]["pool_hf"][key] = value
+        path.write_text(json.dumps(results))
+
+    assert messenger_cell().startswith("meets (default: keeps 1.30; p = 1: keeps 1.20)")
+    change("-p1-stranger", fraction=0.5)
+    assert messenger_cell() == "misses (default: keeps 1.30; p = 1: keeps 0.50)"
+    change("-p1-stranger", fraction=1.2, success_own={"mean": 0.2, "ci95": 0.05})  # the paper's: 0.37 ± 0.05
+    assert messenger_cell() == "misses (default: keeps 1.30; p = 1: keeps 1.20, own split 0.20 below the paper's 0.37 ± 0.05)"
+    shutil.rmtree(copy / f"{option}-stranger")
+    assert messenger_cell().startswith("misses (default: not run; p = 1:")
+    shutil.rmtree(copy / f"{option}-p1-stranger")
+    assert messenger_cell() == "not run"
