@@ -321,7 +321,9 @@ def target_table() -> list[str]:
     out = ["| train silence | option | " + " | ".join(envs) + " | all four |", "|---" * (len(envs) + 3) + "|"]
     for silence, option in sorted({(s, o) for _, s, o in runs}, key=lambda k: (k[0], k[1] != default, k[1])):
         cells = [target_cell(runs.get((env, silence, option), {}), runs.get((env, silence, default), {})) for env in envs]
-        verdict = "meets" if all(c.startswith("meets") for c in cells) else "no"
+        small = [env for env, c in zip(envs, cells) if " [" in c]  # a teacher's run below 5 x 100
+        verdict = ("no" if not all(c.startswith("meets") for c in cells) else
+                   f"meets, {' and '.join(small)} below 5 x 100" if small else "meets")
         out.append(f"| {silence:g} | {option} | " + " | ".join(cells) + f" | {verdict} |")
     return out
 
