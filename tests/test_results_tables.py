@@ -211,3 +211,23 @@ def test_target_cell_misses_on_a_lost_share_or_own_split_and_waits_for_both_teac
     assert messenger_cell().startswith("misses (default: not run; p = 1:")
     shutil.rmtree(copy / f"{option}-p1-stranger")
     assert messenger_cell() == "not run"
+
+
+def test_target_all_four_needs_every_environment_and_names_those_below_the_protocol(tmp_path):
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    tables = load_tables(copy)
+
+    def verdict() -> str:
+        tables._load.cache_clear()
+        row = next(r for r in tables.target_table() if r.startswith("| 0.7 | --train-voice pool_eval_voice.json |"))
+        return row.split(" | ")[-1].rstrip(" |")
+
+    assert verdict() == "meets, alfworld below 5 x 100"
+    for folder in ("voice-alfworld-s0.7-trainvoice-stranger", "voice-alfworld-s0.7-trainvoice-p1-stranger",
+                   "voice-alfworld-s0.7-stranger", "voice-alfworld-s0.7-p1-stranger"):
+        path = copy / folder / "results.json"
+        path.write_text(json.dumps(dict(json.loads(path.read_text()), eval_episodes=100)))
+    assert verdict() == "meets"
+    shutil.rmtree(copy / "voice-metaworld-s0.7-trainvoice-p1-stranger")  # MetaWorld incomplete
+    assert verdict() == "no"
