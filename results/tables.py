@@ -307,12 +307,13 @@ def target_table() -> list[str]:
     stranger, pool H+F keeps at least KEEP of its gain over no language at both teachers (where it
     has a clear gain), and its own-split success is not below the interval of the paper's training
     (the same environment, train silence and teacher). From the voices_table folders, the largest
-    run of each; a cell says "meets", or what misses, or which teacher was not run."""
+    run of each; a cell says "meets", or what misses, or which teacher was not run; the last column
+    "meets" where every environment does, "no" where one misses, "not all run" otherwise."""
     default = training_label({})
     runs: dict[tuple[str, float, str], dict[str, dict]] = {}
     for (_, teacher), voices in voice_families().items():
         if "stranger" in voices:
-            _, rob, results = voices["stranger"]
+            results = voices["stranger"][2]
             key = (results["env"], float(results.get("train_silence", 0)), training_label(results))
             best = runs.setdefault(key, {}).get(teacher)
             if best is None or len(results["seeds"]) * results["eval_episodes"] > len(best["seeds"]) * best["eval_episodes"]:
@@ -322,7 +323,8 @@ def target_table() -> list[str]:
     for silence, option in sorted({(s, o) for _, s, o in runs}, key=lambda k: (k[0], k[1] != default, k[1])):
         cells = [target_cell(runs.get((env, silence, option), {}), runs.get((env, silence, default), {})) for env in envs]
         small = [env for env, c in zip(envs, cells) if " [" in c]  # a teacher's run below 5 x 100
-        verdict = ("no" if not all(c.startswith("meets") for c in cells) else
+        verdict = ("no" if any(c.startswith("misses") for c in cells) else
+                   "not all run" if not all(c.startswith("meets") for c in cells) else
                    f"meets, {' and '.join(small)} below 5 x 100" if small else "meets")
         out.append(f"| {silence:g} | {option} | " + " | ".join(cells) + f" | {verdict} |")
     return out

@@ -198,8 +198,7 @@ def test_target_cell_misses_on_a_lost_share_or_own_split_and_waits_for_both_teac
     def change(suffix: str, **entry) -> None:
         path = copy / f"{option}{suffix}" / "results.json"
         results = json.loads(path.read_text())
-        for key, value in entry.items():
-            results["robustness"]["pool_hf"][key] = value
+        results["robustness"]["pool_hf"].update(entry)
         path.write_text(json.dumps(results))
 
     assert messenger_cell().startswith("meets (default: keeps 1.30; p = 1: keeps 1.20)")
@@ -230,4 +229,9 @@ def test_target_all_four_needs_every_environment_and_names_those_below_the_proto
         path.write_text(json.dumps(dict(json.loads(path.read_text()), eval_episodes=100)))
     assert verdict() == "meets"
     shutil.rmtree(copy / "voice-metaworld-s0.7-trainvoice-p1-stranger")  # MetaWorld incomplete
+    assert verdict() == "not all run"
+    path = copy / "voice-messenger-s0.7-trainvoice-stranger" / "results.json"
+    results = json.loads(path.read_text())
+    results["robustness"]["pool_hf"]["fraction"] = 0.5  # Messenger misses
+    path.write_text(json.dumps(results))
     assert verdict() == "no"
