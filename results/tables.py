@@ -316,26 +316,27 @@ def target_table() -> list[str]:
             results = voices["stranger"][2]
             key = (results["env"], float(results.get("train_silence", 0)), training_label(results))
             best = runs.setdefault(key, {}).get(teacher)
-            if best is None or len(results["seeds"]) * results["eval_episodes"] > len(best["seeds"]) * best["eval_episodes"]:
+            if best is None or episodes(results) > episodes(best):
                 runs[key][teacher] = results
     envs = sorted(ENVS)
     out = ["| train silence | option | " + " | ".join(envs) + " | all four |", "|---" * (len(envs) + 3) + "|"]
     for silence, option in sorted({(s, o) for _, s, o in runs}, key=lambda k: (k[0], k[1] != default, k[1])):
-        cells = [target_cell(runs.get((env, silence, option), {}), runs.get((env, silence, default), {})) for env in envs]
-        small = [env for env, c in zip(envs, cells) if " [" in c]  # a teacher's run below 5 x 100
-        verdict = ("no" if any(c.startswith("misses") for c in cells) else
-                   "not all run" if not all(c.startswith("meets") for c in cells) else
+        found = {env: runs.get((env, silence, option), {}) for env in envs}
+        cells = {env: target_cell(found[env], runs.get((env, silence, default), {})) for env in envs}
+        verdicts = {verdict for verdict, _ in cells.values()}
+        small = [env for env in envs if not all(at_protocol(r) for r in found[env].values())]
+        verdict = ("no" if "misses" in verdicts else "not all run" if verdicts != {"meets"} else
                    f"meets, {' and '.join(small)} below 5 x 100" if small else "meets")
-        out.append(f"| {silence:g} | {option} | " + " | ".join(cells) + f" | {verdict} |")
+        out.append(f"| {silence:g} | {option} | " + " | ".join(text for _, text in cells.values()) + f" | {verdict} |")
     return out
 
 
-def target_cell(found: dict[str, dict], paper: dict[str, dict]) -> str:
-    """One target_table cell: an option's stranger runs by teacher against the paper training's,
-    "meets" / "misses" / "incomplete", then each teacher's share of the gain kept and any own-split
-    loss beyond the paper's interval."""
+def target_cell(found: dict[str, dict], paper: dict[str, dict]) -> tuple[str, str]:
+    """One target_table cell: an option's stranger runs by teacher against the paper training's, as
+    (verdict, text): "meets" / "misses" / "incomplete" / "not run", and the text that says it with
+    each teacher's share of the gain kept and any own-split loss beyond the paper's interval."""
     if not found:
-        return "not run"
+        return "not run", "not run"
     parts, missed = [], False
     for teacher in TEACHERS:
         results = found.get(teacher)
@@ -343,8 +344,11 @@ def target_cell(found: dict[str, dict], paper: dict[str, dict]) -> str:
             parts.append(f"{teacher}: not run")
             continue
         pool = results["robustness"]["pool_hf"]
-        text = f"keeps {kept(pool['fraction'])}" if clear_gain(pool) else "no clear gain"
-        missed |= clear_gain(pool) and pool["fraction"] < KEEP
+        if clear_gain(pool):
+            text = f"keeps {kept(pool['fraction'])}"
+            missed |= pool["fraction"] < KEEP
+        else:
+            text = "no clear gain"
         own, base = pool["success_own"], paper.get(teacher)
         if base is None:
             text += ", no paper run to compare its own split with"
@@ -355,7 +359,7 @@ def target_cell(found: dict[str, dict], paper: dict[str, dict]) -> str:
                 missed = True
         parts.append(f"{teacher}{'' if at_protocol(results) else f' [{size(results)}]'}: {text}")
     verdict = "misses" if missed else "meets" if len(found) == len(TEACHERS) else "incomplete"
-    return f"{verdict} ({'; '.join(parts)})"
+    return verdict, f"{verdict} ({'; '.join(parts)})"
 
 
 def difficulty_table() -> list[str]:
@@ -506,6 +510,11 @@ def size(results: dict) -> str:
 def at_protocol(results: dict) -> bool:
     """The paper's 5 runs x 100 episodes (probes)."""
     return size(results) == "5 x 100"
+
+
+def episodes(results: dict) -> int:
+    """The evaluation episodes a run played in all (runs x episodes): which of two runs is larger."""
+    return len(results["seeds"]) * results["eval_episodes"]
 
 
 def stat(row: dict, metric: str = "success") -> tuple[float, float]:
@@ -661,7 +670,7 @@ def claim_new_voice(env, silence):
             if results["env"] == env and float(results.get("train_silence", 0)) == silence]
     if not runs:
         return None
-    results, rob = max(runs, key=lambda run: len(run[0]["seeds"]) * run[0]["eval_episodes"])
+    results, rob = max(runs, key=lambda run: episodes(run[0]))
     pool = rob["pool_hf"]
     if not clear_gain(pool):
         return results, f"no clear gain to keep (gain over no language on the own split {gain_text(pool)})"
@@ -677,7 +686,7 @@ def claim_stranger(env, silence):
         return None
     mixed = len({size(results) for results in found}) > 1  # then each teacher's figure says its own size
     verdicts = []
-    for results, teacher in zip(found, ("default", "p = 1")):
+    for results, teacher in zip(found, TEACHERS):
         pool = results["robustness"]["pool_hf"]
         below = "" if at_protocol(results) or not mixed else f" [{size(results)}]"
         if not clear_gain(pool):
