@@ -222,16 +222,23 @@ def test_target_all_four_needs_every_environment_and_names_those_below_the_proto
         row = next(r for r in tables.target_table() if r.startswith("| 0.7 | --train-voice pool_eval_voice.json |"))
         return row.split(" | ")[-1].rstrip(" |")
 
-    assert verdict() == "meets, alfworld below 5 x 100"
-    for folder in ("voice-alfworld-s0.7-trainvoice-stranger", "voice-alfworld-s0.7-trainvoice-p1-stranger",
-                   "voice-alfworld-s0.7-stranger", "voice-alfworld-s0.7-p1-stranger"):
+    def change(folder: str, **entry) -> None:
         path = copy / folder / "results.json"
-        path.write_text(json.dumps(dict(json.loads(path.read_text()), eval_episodes=100)))
+        results = json.loads(path.read_text())
+        results.update(entry.pop("results", {}))
+        results["robustness"]["pool_hf"].update(entry)
+        path.write_text(json.dumps(results))
+
+    # ALFWorld, the one environment where this option misses (it keeps 0.78 and 0.81 at 5 x 100)
+    assert verdict() == "no"
+    alfworld = ("voice-alfworld-s0.7-trainvoice-stranger", "voice-alfworld-s0.7-trainvoice-p1-stranger")
+    for folder in alfworld:
+        change(folder, fraction=1.0)
     assert verdict() == "meets"
+    for folder in alfworld:  # now no larger than the 5 x 20 runs of the same family
+        change(folder, results={"eval_episodes": 20})
+    assert verdict() == "meets, alfworld below 5 x 100"
     shutil.rmtree(copy / "voice-metaworld-s0.7-trainvoice-p1-stranger")  # MetaWorld incomplete
     assert verdict() == "not all run"
-    path = copy / "voice-messenger-s0.7-trainvoice-stranger" / "results.json"
-    results = json.loads(path.read_text())
-    results["robustness"]["pool_hf"]["fraction"] = 0.5  # Messenger misses
-    path.write_text(json.dumps(results))
+    change("voice-messenger-s0.7-trainvoice-stranger", fraction=0.5)  # Messenger misses
     assert verdict() == "no"
