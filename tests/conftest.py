@@ -1,16 +1,27 @@
 """Shared fixtures. Tests never touch the network or the user's caches."""
 import os
+import shutil
 import tempfile
+
+# The sentence-cache folders this process made: removed when its pytest session ends.
+MADE_CACHE_DIRS: list[str] = []
+
+
+def fresh_cache_dir(prefix: str) -> str:
+    MADE_CACHE_DIRS.append(tempfile.mkdtemp(prefix=prefix))
+    return MADE_CACHE_DIRS[-1]
+
 
 # Before anything imports sentence-transformers / huggingface_hub.
 os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
-os.environ.setdefault("LTDT_CACHE_DIR", tempfile.mkdtemp(prefix="ltdt-test-cache-"))
+if "LTDT_CACHE_DIR" not in os.environ:
+    os.environ["LTDT_CACHE_DIR"] = fresh_cache_dir("ltdt-test-cache-")
 if os.environ.get("PYTEST_XDIST_WORKER") and os.path.basename(os.environ["LTDT_CACHE_DIR"]).startswith("ltdt-test-cache-"):
     # Each pytest-xdist worker gets its own sentence cache: two processes that embed the same
     # sentence in different batches get embeddings that differ in the last bits, and the tests
     # compare a sentence's embedding with the cached one exactly.
-    os.environ["LTDT_CACHE_DIR"] = tempfile.mkdtemp(prefix=f"ltdt-test-cache-{os.environ['PYTEST_XDIST_WORKER']}-")
+    os.environ["LTDT_CACHE_DIR"] = fresh_cache_dir(f"ltdt-test-cache-{os.environ['PYTEST_XDIST_WORKER']}-")
 # XLA compilations are shared between the tests' processes (the SIGKILL test starts several).
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "ltdt-test-xla-cache"))
 # Tests check behaviour, not speed: without XLA's backend optimisation a fresh machine compiles the
@@ -100,3 +111,9 @@ def small_alfworld_kwargs(count: int = 1) -> dict:
     games = sorted(data.discover_games(root, "train", ["pick_and_place_simple"]),
                    key=lambda g: (g.path.stat().st_size, g.name))[:count]
     return {"games": [g.path for g in games], "data_root": root, "expert_length": "off"}
+
+
+def pytest_unconfigure(config):
+    """A test run leaves none of its sentence caches behind in the temporary folder."""
+    for path in MADE_CACHE_DIRS:
+        shutil.rmtree(path, ignore_errors=True)
