@@ -17,11 +17,14 @@ os.environ.setdefault("HF_HUB_OFFLINE", "1")
 os.environ.setdefault("TRANSFORMERS_OFFLINE", "1")
 if "LTDT_CACHE_DIR" not in os.environ:
     os.environ["LTDT_CACHE_DIR"] = fresh_cache_dir("ltdt-test-cache-")
-if os.environ.get("PYTEST_XDIST_WORKER") and os.path.basename(os.environ["LTDT_CACHE_DIR"]).startswith("ltdt-test-cache-"):
+WORKER = os.environ.get("PYTEST_XDIST_WORKER")
+CACHE_NAME = os.path.basename(os.environ["LTDT_CACHE_DIR"])
+if WORKER and CACHE_NAME.startswith("ltdt-test-cache-") and not CACHE_NAME.startswith(f"ltdt-test-cache-{WORKER}-"):
     # Each pytest-xdist worker gets its own sentence cache: two processes that embed the same
     # sentence in different batches get embeddings that differ in the last bits, and the tests
-    # compare a sentence's embedding with the cached one exactly.
-    os.environ["LTDT_CACHE_DIR"] = fresh_cache_dir(f"ltdt-test-cache-{os.environ['PYTEST_XDIST_WORKER']}-")
+    # compare a sentence's embedding with the cached one exactly. A process a test starts that
+    # imports this file keeps its worker's cache (it would leave a new one behind).
+    os.environ["LTDT_CACHE_DIR"] = fresh_cache_dir(f"ltdt-test-cache-{WORKER}-")
 # XLA compilations are shared between the tests' processes (the SIGKILL test starts several).
 os.environ.setdefault("JAX_COMPILATION_CACHE_DIR", os.path.join(tempfile.gettempdir(), "ltdt-test-xla-cache"))
 # Tests check behaviour, not speed: without XLA's backend optimisation a fresh machine compiles the
