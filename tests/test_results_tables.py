@@ -85,6 +85,15 @@ def test_claim_verdicts_follow_the_intervals():
     assert tables.versus((0.1, 0.05), (0.5, 0.1)) == "fails"
 
 
+def edit_results(folder: Path, pool_hf: dict | None = None, **fields) -> None:
+    """Change a copied folder's results.json: top-level ``fields``, and pool H+F's robustness entry."""
+    path = folder / "results.json"
+    results = json.loads(path.read_text())
+    results.update(fields)
+    results["robustness"]["pool_hf"].update(pool_hf or {})
+    path.write_text(json.dumps(results))
+
+
 def _voices_family(copy: Path) -> None:
     """A family of voices_table folders in a copy of results/: voice-messenger-x-first and -stranger
     from one results file (first voice, then the stranger)."""
@@ -126,10 +135,7 @@ def test_stranger_claim_judges_only_the_teachers_with_a_gain(tmp_path):
     tables = load_tables(copy)
 
     def change(suffix: str, **entry) -> None:
-        path = copy / f"voice-messenger{suffix}" / "results.json"
-        results = json.loads(path.read_text())
-        results["robustness"]["pool_hf"].update(entry)
-        path.write_text(json.dumps(results))
+        edit_results(copy / f"voice-messenger{suffix}", entry)
         tables._load.cache_clear()
 
     gain = {"mean": 0.3, "ci95": 0.1}
@@ -171,13 +177,11 @@ def test_stranger_claim_labels_each_teacher_below_the_protocol(tmp_path):
     shutil.copytree(ROOT / "results", copy, ignore=tables_only)
     tables = load_tables(copy)
     for suffix, episodes in (("-stranger", 100), ("-p1-stranger", 20)):
-        path = copy / f"voice-messenger{suffix}" / "results.json"
-        path.write_text(json.dumps(dict(json.loads(path.read_text()), eval_episodes=episodes)))
+        edit_results(copy / f"voice-messenger{suffix}", eval_episodes=episodes)
     tables._load.cache_clear()
     cell = tables.verdict_cell(tables.claim_stranger, "messenger", 0.0)
     assert cell.endswith("p = 1: 0.55 [5 x 20])") and cell.count("[5 x 20]") == 1
-    path = copy / "voice-messenger-stranger" / "results.json"
-    path.write_text(json.dumps(dict(json.loads(path.read_text()), eval_episodes=20)))
+    edit_results(copy / "voice-messenger-stranger", eval_episodes=20)
     tables._load.cache_clear()
     assert tables.verdict_cell(tables.claim_stranger, "messenger", 0.0).endswith("p = 1: 0.55) [5 x 20]")
 
@@ -196,10 +200,7 @@ def test_target_cell_misses_on_a_lost_share_or_own_split_and_waits_for_both_teac
         return row.split(" | ")[2 + sorted(tables.ENVS).index("messenger")]
 
     def change(suffix: str, **entry) -> None:
-        path = copy / f"{option}{suffix}" / "results.json"
-        results = json.loads(path.read_text())
-        results["robustness"]["pool_hf"].update(entry)
-        path.write_text(json.dumps(results))
+        edit_results(copy / f"{option}{suffix}", entry)
 
     assert messenger_cell().startswith("meets (default: keeps 1.30; p = 1: keeps 1.20)")
     change("-p1-stranger", fraction=0.5)
@@ -222,23 +223,16 @@ def test_target_all_four_needs_every_environment_and_names_those_below_the_proto
         row = next(r for r in tables.target_table() if r.startswith("| 0.7 | --train-voice pool_eval_voice.json |"))
         return row.split(" | ")[-1].rstrip(" |")
 
-    def change(folder: str, **entry) -> None:
-        path = copy / folder / "results.json"
-        results = json.loads(path.read_text())
-        results.update(entry.pop("results", {}))
-        results["robustness"]["pool_hf"].update(entry)
-        path.write_text(json.dumps(results))
-
     # ALFWorld, the one environment where this option misses (it keeps 0.78 and 0.81 at 5 x 100)
     assert verdict() == "no"
     alfworld = ("voice-alfworld-s0.7-trainvoice-stranger", "voice-alfworld-s0.7-trainvoice-p1-stranger")
     for folder in alfworld:
-        change(folder, fraction=1.0)
+        edit_results(copy / folder, {"fraction": 1.0})
     assert verdict() == "meets"
     for folder in alfworld:  # now no larger than the 5 x 20 runs of the same family
-        change(folder, results={"eval_episodes": 20})
+        edit_results(copy / folder, eval_episodes=20)
     assert verdict() == "meets, alfworld below 5 x 100"
     shutil.rmtree(copy / "voice-metaworld-s0.7-trainvoice-p1-stranger")  # MetaWorld incomplete
     assert verdict() == "not all run"
-    change("voice-messenger-s0.7-trainvoice-stranger", fraction=0.5)  # Messenger misses
+    edit_results(copy / "voice-messenger-s0.7-trainvoice-stranger", {"fraction": 0.5})  # Messenger misses
     assert verdict() == "no"
