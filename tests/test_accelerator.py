@@ -55,6 +55,7 @@ def dry_run(tmp_path_factory):
     return out, proc, json.loads((out / "accelerator.json").read_text())
 
 
+@pytest.mark.slow  # the whole benchmark at tiny sizes, 40-80 s (CI's slow step); bad arguments are checked below
 def test_dry_run_measures_every_part_without_the_environments(dry_run):
     _, proc, report = dry_run
     assert report["status"] == "complete" and not report["failed"] and not report["skipped"], report["parts"]
@@ -78,6 +79,7 @@ def test_dry_run_measures_every_part_without_the_environments(dry_run):
     assert "Dry run" in proc.stdout and "Train step" in proc.stdout
 
 
+@pytest.mark.slow  # the dry run above
 def test_the_table_is_the_json(dry_run):
     out, proc, report = dry_run
     table = (out / "accelerator.md").read_text()

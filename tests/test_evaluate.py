@@ -70,7 +70,7 @@ def test_summary_statistics():
     assert t95(100) == 1.96 and np.isnan(summarise([1.0])["ci95"])
 
 
-@pytest.mark.parametrize("encoder_kind", ["cnn", "tiles"])
+@pytest.mark.parametrize("encoder_kind", [pytest.param("cnn", marks=pytest.mark.slow), "tiles"])  # cnn: 12 s of compiling
 def test_image_policies_encode_only_the_newest_state_and_match_a_full_recompute(encoder_kind):
     """The policy's state-embedding cache (a K-fold saving for image encoders) changes no output."""
     import jax

@@ -26,6 +26,7 @@ def toy_run(tmp_path_factory):
     return run_dir, out
 
 
+@pytest.mark.slow  # end to end: a toy run of the command (CI's slow step); bad input is checked below
 def test_rq1_writes_every_output_with_one_row_per_setting(toy_run):
     run_dir, out = toy_run
     assert_outputs(run_dir)
@@ -38,6 +39,7 @@ def test_rq1_writes_every_output_with_one_row_per_setting(toy_run):
     assert meta["env"] == "toy" and meta["pool_split"] == "train"  # training data is worded from the train split
 
 
+@pytest.mark.slow  # the toy run above (end to end)
 def test_rq1_logs_every_agent_to_tensorboard(toy_run):
     from ltdt_jax import tblog
 
@@ -53,6 +55,7 @@ def test_rq1_logs_every_agent_to_tensorboard(toy_run):
                     "eval/rq1/simulated-human/success", "eval/rq1/simulated-human/return"} <= tags
 
 
+@pytest.mark.slow  # the toy run above (end to end)
 def test_results_say_where_the_time_went(toy_run, capsys):
     run_dir, _ = toy_run
     timings = json.loads((run_dir / "results.json").read_text())["timings_s"]
@@ -63,6 +66,7 @@ def test_results_say_where_the_time_went(toy_run, capsys):
     assert sum(timings[p] for p in (*phase_times.PHASES, "other")) == pytest.approx(timings["total"], abs=0.1)
 
 
+@pytest.mark.slow  # the toy run above (end to end)
 def test_finished_work_is_skipped_on_rerun(toy_run, monkeypatch):
     run_dir, _ = toy_run
     calls = []
@@ -75,7 +79,7 @@ def test_finished_work_is_skipped_on_rerun(toy_run, monkeypatch):
     assert calls == []
 
 
-@pytest.mark.slow  # a sweep of rq1 runs (12 s); resuming one run is in test_reliability.py, the default run
+@pytest.mark.slow  # a sweep of rq1 runs (12 s); resuming a training is in test_train.py, the default run
 def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     import ltdt_jax.train
 
@@ -100,6 +104,7 @@ def test_interrupted_sweep_resumes_where_it_stopped(tmp_path, monkeypatch):
     assert_outputs(tmp_path)
 
 
+@pytest.mark.slow  # end to end: a toy run of the command (CI's slow step); bad shots and draws are checked below
 def test_rq2_lines_over_shots_and_adapt_lr_retrains_only_the_adapted_agent(tmp_path, monkeypatch):
     import ltdt_jax.train
     from ltdt_jax.agent import load_agent
@@ -137,6 +142,7 @@ def test_aligned_rq2_adapts_with_each_language_and_records_the_shots(tmp_path):
         (s, kind) for s in presets.RQ2_SETTINGS for kind in ("aligned adapt & eval", "simulated-human")]
 
 
+@pytest.mark.slow  # four commands on the toy run above (end to end)
 def test_frequency_corrupted_aligned_difficulty_reuse_the_rq1_agents(toy_run):
     run_dir, _ = toy_run
     before = set((run_dir / "agents").iterdir())

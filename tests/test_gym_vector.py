@@ -40,8 +40,14 @@ def _act(space, infos, rng):
     return actions
 
 
-@pytest.mark.parametrize("mode", ["sync", "async"])
-@pytest.mark.parametrize("env_id", list(envs.GYM_IDS))
+# ALFWorld's and MetaWorld's async workers take 5 s each to start: their sync runs are in the
+# default suite, their async ones in CI's slow step.
+SLOW_TO_START = ("ltdt/ALFWorld", "ltdt/MetaWorld")
+
+
+@pytest.mark.parametrize("env_id, mode", [
+    pytest.param(env_id, mode, marks=pytest.mark.slow) if mode == "async" and env_id.startswith(SLOW_TO_START)
+    else (env_id, mode) for env_id in envs.GYM_IDS for mode in ("sync", "async")])
 def test_make_vec_runs_whole_episodes(env_id, mode):
     vec = RecordEpisodeStatistics(gym.make_vec(env_id, 2, vectorization_mode=mode, **_kwargs(env_id)))
     rng = np.random.default_rng(0)

@@ -77,6 +77,7 @@ def test_export_is_a_minari_dataset_with_text_in_its_observations(toy_dataset, m
     assert minari.load_dataset(NAME).total_episodes == 12
 
 
+@pytest.mark.slow  # end to end: an agent trained on each side of the round trip (CI's slow step)
 def test_round_trip_gives_the_same_data_and_the_same_agent(toy_dataset, encoder, tmp_path):
     from ltdt_jax.train import train
 

@@ -215,6 +215,7 @@ def test_part_drop_keeps_one_part_of_a_fraction_p_of_h_f_steps_seeded_and_alike_
                                       build_dataset(toy_trajectories, "toy", setting, encoder).lang_ids)
 
 
+@pytest.mark.slow  # end to end: four toy rq1 runs (CI's slow step); the datasets' silence and part drop are checked above
 def test_train_silence_and_part_drop_runs_reuse_the_no_language_agent_and_state_norm_none_does_not(tmp_path, monkeypatch):
     import ltdt_jax.train
     from ltdt_jax.agent import load_agent

@@ -168,6 +168,7 @@ def rows_of(run_dir):
     return json.loads((run_dir / "results.json").read_text())["rows"]
 
 
+@pytest.mark.slow  # end to end: reruns of a finished toy rq1 run (CI's slow step); bad input is checked above
 def test_a_copied_run_directory_is_reused_as_it_is(finished_run, tmp_path, record_work, monkeypatch):
     import ltdt_jax.agent
     from experiments import rq1
@@ -181,6 +182,7 @@ def test_a_copied_run_directory_is_reused_as_it_is(finished_run, tmp_path, recor
     assert rows_of(moved) == rows_of(finished_run)
 
 
+@pytest.mark.slow  # a rerun of the finished toy run (end to end)
 def test_done_agent_without_its_checkpoint_is_trained_again(finished_run, tmp_path, record_work, capsys):
     from experiments import rq1
 
@@ -195,6 +197,7 @@ def test_done_agent_without_its_checkpoint_is_trained_again(finished_run, tmp_pa
     assert rows_of(moved) == rows_of(finished_run)  # training is deterministic
 
 
+@pytest.mark.slow  # a rerun of the finished toy run (end to end)
 def test_a_damaged_evaluation_file_is_named_and_computed_again(finished_run, tmp_path, record_work, capsys):
     from experiments import rq1
 
@@ -210,6 +213,7 @@ def test_a_damaged_evaluation_file_is_named_and_computed_again(finished_run, tmp
     assert rows_of(moved) == rows_of(finished_run)
 
 
+@pytest.mark.slow  # a rerun of the finished toy run (end to end)
 def test_an_evaluation_cached_before_the_constant_std_rule_is_not_reused(finished_run, tmp_path, record_work,
                                                                           monkeypatch):
     """An older checkpoint whose constant feature loads with std 1 (data.stored_std) is evaluated
@@ -223,6 +227,7 @@ def test_an_evaluation_cached_before_the_constant_std_rule_is_not_reused(finishe
     assert record_work == [("evaluate",)]  # pool H+F's only; no language's cached evaluation is reused
 
 
+@pytest.mark.slow  # a rerun of the finished toy run (end to end)
 def test_a_damaged_dataset_is_refused_in_one_line_naming_the_file(finished_run, tmp_path, capsys):
     from experiments import rq1
 
@@ -279,6 +284,7 @@ def chat_server():
     httpd.server_close()
 
 
+@pytest.mark.slow  # a rerun of the finished toy run (end to end)
 def test_llm_url_and_model_key_the_evaluation_and_failures_stop_the_run(finished_run, tmp_path, chat_server,
                                                                         capsys):
     from experiments import rq1

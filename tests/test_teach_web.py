@@ -4,6 +4,7 @@ the transcript, recover from a wrong path without losing the episode in progress
 answers to a full disk and an unusable recording folder. Every message the test triggers is
 checked whole. Skipped where the browser is missing."""
 import http.server
+import importlib.util
 import json
 import re
 import shutil
@@ -17,7 +18,9 @@ from experiments.screenshot_teach import (browser_missing, click, fill, free_por
                                           served_page, wait_for_text)
 from experiments.teach_web import READY
 
-pytest.importorskip("gradio", reason="the page needs gradio (pip install -e '.[ui]')")
+# gradio takes 8 s to import: found, not imported, here (every test process collects this file)
+if importlib.util.find_spec("gradio") is None:
+    pytest.skip("the page needs gradio (pip install -e '.[ui]')", allow_module_level=True)
 if browser_missing():
     pytest.skip(browser_missing(), allow_module_level=True)
 from selenium.webdriver.common.by import By  # noqa: E402  (selenium exists: checked above)
@@ -69,6 +72,7 @@ def recorded(path):
     return [json.loads(x) for x in path.read_text(encoding="utf-8").split("\n") if x]
 
 
+@pytest.mark.slow  # end to end in a browser, 18 s (CI's slow step); the page's refusals are checked below
 def test_a_stranger_picks_an_agent_teaches_an_episode_and_recovers_from_a_wrong_path(runs, tmp_path, watched_server):
     url_base, requests = watched_server
     record_dir = tmp_path / "recordings"

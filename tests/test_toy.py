@@ -64,6 +64,7 @@ def test_pool_is_valid():
     assert set(pool.keys("hindsight")) == {"closer", "away"} and pool.keys("foresight") == ["move"]
 
 
+@pytest.mark.slow  # end to end: two agents trained to a result (CI's slow step)
 def test_hindsight_foresight_agent_beats_the_no_language_agent(tmp_path, encoder):
     """Same trajectories, same seeds: only the language differs, and it must matter."""
     from ltdt_jax.config import make_configs

@@ -215,6 +215,7 @@ def test_sigkill_mid_run_resumes_from_the_latest_checkpoint(tmp_path):
     assert_trees_equal(resumed, uninterrupted)
 
 
+@pytest.mark.slow  # CNN compilations, 25 s on a fresh machine (CI's slow step); vector states' seeds are checked above
 def test_cnn_seeds_run_one_after_another_and_equal_single_runs(tmp_path):
     """On CPU, seeds run in sequence inside the jit (vmapped convolutions and GEMMs are slow there)."""
     ds = random_dataset(state_shape=(8, 8, 3))
