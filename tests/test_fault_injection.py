@@ -324,6 +324,7 @@ def compile_in_a_process(folder: Path) -> tuple[int, int, str]:
     return int(hits), int(warned), done.stderr
 
 
+@pytest.mark.slow  # three toy runs in fresh processes (11 s; CI's slow step)
 def test_damaged_compile_cache_entries_are_dropped_and_written_again_once(tmp_path):
     folder = tmp_path / "xla"
     hits, warned, _ = compile_in_a_process(folder)

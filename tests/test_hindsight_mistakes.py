@@ -117,6 +117,7 @@ def test_mistake_only_history_and_the_no_language_agent(probes, encoder):
         np.testing.assert_array_equal(quiet[key], silent[key])
 
 
+@pytest.mark.slow  # many policy compilations (11 s on a fresh machine; CI's slow step)
 def test_next_actions_chunks_and_pads_without_changing_answers(probes, encoder):
     """An untrained two-seed model: chunked, padded calls equal one call per probe."""
     import jax
@@ -152,7 +153,7 @@ def test_summary_statistics_of_correct_answers():
     assert s["correct_binomial_se"] == pytest.approx(100 * np.sqrt(0.625 * 0.375 / 8))
 
 
-@pytest.mark.slow  # the whole command twice (18 s); its probes and chunks are checked above in the default run
+@pytest.mark.slow  # the whole command twice (18 s); its probes are checked above in the default run
 def test_smoke_run_writes_every_output_and_resumes(tmp_path):
     """The whole command on its smallest setting; a second run reuses every stage."""
     argv = ["--preset", "smoke", "--trajectories", "8", "--train-steps", "5", "--seeds", "0", "--runs", "3",

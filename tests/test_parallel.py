@@ -85,6 +85,7 @@ def four_devices():
     return run_on_four_devices("data-2", "seeds-8")
 
 
+@pytest.mark.slow  # a fresh 4-device process (33 s on a fresh machine; CI's slow step); the layouts' checks are below
 def test_data_sharded_step_matches_the_single_device_step(four_devices):
     r = four_devices["data-2"]
     assert r["mesh"] == {"seeds": 1, "data": 4}
@@ -96,6 +97,7 @@ def test_data_sharded_step_matches_the_single_device_step(four_devices):
     assert len(r["seeds_per_device"]) == 4 and set(r["seeds_per_device"].values()) == {2}
 
 
+@pytest.mark.slow  # the 4-device process above
 def test_seeds_are_spread_evenly_over_devices_and_match_unsharded_runs(four_devices):
     r, per_device = four_devices["seeds-8"], 2
     assert r["mesh"] == {"seeds": 4, "data": 1}
@@ -186,7 +188,7 @@ TRAIN_SCRIPT = textwrap.dedent("""
 """)
 
 
-@pytest.mark.slow  # a fresh 4-device process (32 s); the sharded step itself is checked above in the default run
+@pytest.mark.slow  # a fresh 4-device process (32 s)
 def test_train_over_a_device_mesh_resumes_and_equals_one_device(tmp_path):
     """``train(..., parallel=...)`` (the experiments' --parallel): 4 seeds and the batch over 4
     devices, interrupted after one chunk and resumed, end where the one-device run ends."""

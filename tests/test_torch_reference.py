@@ -74,7 +74,7 @@ def flax_grads(cfg, params, batch, stats):
 
 
 # The presets' cases by default; the other encoders, activations and losses with -m slow.
-FAST = ("vector", "multi_head_state_readout", "tiles_cnn")
+FAST = ("vector", "multi_head_state_readout")  # the default suite's; the CNNs compile for long
 CASES = [name if name in FAST else pytest.param(name, marks=pytest.mark.slow) for name in CONFIGS]
 
 
