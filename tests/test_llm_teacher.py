@@ -56,7 +56,7 @@ class HostileHandler(http.server.BaseHTTPRequestHandler):
         if mode == "silent" or (mode == "stops" and count > server.stop_after):
             server.release.wait(10.0)  # accepts, reads, never answers
             return
-        if mode == "flaky" and server.fail_every and prompt % server.fail_every == 0:
+        if mode == "flaky" and prompt in server.fail_prompts:
             self.send_error(500, "boom")  # every retry of this request too; never the start-up check (1)
             return
         if mode == "deep":  # the answer itself nests 50,000 levels
@@ -83,7 +83,7 @@ def hostile():
     httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), HostileHandler)
     httpd.daemon_threads = True
     httpd.lock, httpd.counts, httpd.prompts, httpd.release = threading.Lock(), {}, {}, threading.Event()
-    httpd.stop_after, httpd.fail_every = 0, 0
+    httpd.stop_after, httpd.fail_prompts = 0, set()
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
     yield httpd
     httpd.release.set()
@@ -278,13 +278,15 @@ def test_an_evaluation_with_failed_requests_is_not_kept_and_a_rerun_asks_again(f
 
     run_dir = copy_run(finished_run, tmp_path)
     argv = run_args(run_dir, url_of(hostile, "flaky"), "--llm-cache", str(tmp_path / "replies.sqlite"))
-    hostile.fail_every = 30  # every 30th distinct request fails (of 49): about 3%, below the 5% that stops a run
+    # one distinct request fails (of about 50, how many depends on the agent's moves), below the 5%
+    # that stops a run; every 30th, as before, made 4 of 63 fail on one CI run
+    hostile.fail_prompts = {30}
     rq1.run(argv)
     failed = json.loads((run_dir / "results.json").read_text())["rows"][0]["teacher_failed_requests"]
     assert 0 < failed <= 0.05
     assert not evaluations(run_dir)  # tolerated in the results, not kept as finished
 
-    hostile.fail_every = 0  # the server is fixed: the rerun asks again (the failed prompts at least)
+    hostile.fail_prompts = set()  # the server is fixed: the rerun asks again (the failed prompts at least)
     before = hostile.counts["flaky"]
     rq1.run(argv)
     assert hostile.counts["flaky"] - before > 1  # more than the start-up check
