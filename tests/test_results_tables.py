@@ -167,6 +167,8 @@ def test_aligned_claims_read_rq2_from_its_own_folder(tmp_path):
     tables._load.cache_clear()
     assert tables.claim_aligned_below_pool("messenger", 0.0, rq=2)[1].startswith("holds (pool H+F online 0.99")
     assert tables.claim_aligned_below_pool("messenger", 0.0)[1] == rq1_before
+    shutil.rmtree(copy / "aligned-homegrid-rq2")
+    tables._load.cache_clear()
     assert tables.claim_aligned_below_pool("homegrid", 0.0, rq=2) is None  # not run: no such folder
 
 
