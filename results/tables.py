@@ -306,7 +306,8 @@ def target_table() -> list[str]:
     """Issue 34's target for each training option and train silence, per environment: under the
     stranger, pool H+F keeps at least KEEP of its gain over no language at both teachers (where it
     has a clear gain), and its own-split success is not below the interval of the paper's training
-    (the same environment, train silence and teacher). From the voices_table folders, the largest
+    (the same environment and teacher, no train silence: silence training is an option too, and one
+    that leans on language less keeps its gain more easily). From the voices_table folders, the largest
     run of each; a cell says "meets", or what misses, or which teacher was not run; the last column
     "meets" where every environment does, "no" where one misses, "not all run" otherwise."""
     default = training_label({})
@@ -322,7 +323,7 @@ def target_table() -> list[str]:
     out = ["| train silence | option | " + " | ".join(envs) + " | all four |", "|---" * (len(envs) + 3) + "|"]
     for silence, option in sorted({(s, o) for _, s, o in runs}, key=lambda k: (k[0], k[1] != default, k[1])):
         found = {env: runs.get((env, silence, option), {}) for env in envs}
-        cells = {env: target_cell(found[env], runs.get((env, silence, default), {})) for env in envs}
+        cells = {env: target_cell(found[env], runs.get((env, 0.0, default), {})) for env in envs}
         verdicts = {verdict for verdict, _ in cells.values()}
         small = [env for env in envs if not all(at_protocol(r) for r in found[env].values())]
         verdict = ("no" if "misses" in verdicts else "not all run" if verdicts != {"meets"} else

@@ -194,25 +194,49 @@ def test_target_cell_misses_on_a_lost_share_or_own_split_and_waits_for_both_teac
     copy = tmp_path / "results"
     shutil.copytree(ROOT / "results", copy, ignore=tables_only)
     tables = load_tables(copy)
-    option = "voice-messenger-s0.7-trainvoice"
+    option = "voice-homegrid-trainvoice-wordnoise0.1"
 
-    def messenger_cell() -> str:
+    def homegrid_cell() -> str:
         tables._load.cache_clear()
-        row = next(r for r in tables.target_table() if r.startswith("| 0.7 | --train-voice pool_eval_voice.json |"))
-        return row.split(" | ")[2 + sorted(tables.ENVS).index("messenger")]
+        row = next(r for r in tables.target_table()
+                   if r.startswith("| 0 | --word-noise 0.1, --train-voice pool_eval_voice.json |"))
+        return row.split(" | ")[2 + sorted(tables.ENVS).index("homegrid")]
 
     def change(suffix: str, **entry) -> None:
         edit_results(copy / f"{option}{suffix}", entry)
 
-    assert messenger_cell().startswith("meets (default: keeps 1.30; p = 1: keeps 1.20)")
+    assert homegrid_cell().startswith("meets (default: keeps 1.07; p = 1: keeps 0.93)")
     change("-p1-stranger", fraction=0.5)
-    assert messenger_cell() == "misses (default: keeps 1.30; p = 1: keeps 0.50)"
-    change("-p1-stranger", fraction=1.2, success_own={"mean": 0.2, "ci95": 0.05})  # the paper's: 0.37 ± 0.05
-    assert messenger_cell() == "misses (default: keeps 1.30; p = 1: keeps 1.20, own split 0.20 below the paper's 0.37 ± 0.05)"
+    assert homegrid_cell() == "misses (default: keeps 1.07; p = 1: keeps 0.50)"
+    change("-p1-stranger", fraction=1.2, success_own={"mean": 0.5, "ci95": 0.05})  # the paper's: 0.75 ± 0.08
+    assert homegrid_cell() == "misses (default: keeps 1.07; p = 1: keeps 1.20, own split 0.50 below the paper's 0.75 ± 0.08)"
     shutil.rmtree(copy / f"{option}-stranger")
-    assert messenger_cell().startswith("misses (default: not run; p = 1:")
+    assert homegrid_cell().startswith("misses (default: not run; p = 1:")
     shutil.rmtree(copy / f"{option}-p1-stranger")
-    assert messenger_cell() == "not run"
+    assert homegrid_cell() == "not run"
+
+
+def test_target_judges_a_silence_trained_option_against_the_paper_training_without_silence(tmp_path):
+    """Silence training is an option like the others: a silence-trained agent's own split is held to
+    the interval of the paper's training (train silence 0), not to that of the silence-trained
+    paper-default agent."""
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    tables = load_tables(copy)
+    paper = json.loads((copy / "voice-messenger-p1-stranger" / "results.json").read_text())
+    paper = paper["robustness"]["pool_hf"]["success_own"]
+
+    def messenger_p1() -> str:
+        tables._load.cache_clear()
+        row = next(r for r in tables.target_table() if r.startswith("| 0.7 | --train-voice pool_eval_voice.json |"))
+        return row.split(" | ")[2 + sorted(tables.ENVS).index("messenger")].split("p = 1: ")[1]
+
+    option = copy / "voice-messenger-s0.7-trainvoice-p1-stranger"
+    edit_results(option, {"fraction": 1.2, "success_own": {"mean": paper["mean"], "ci95": 0.05}})
+    assert messenger_p1() == "keeps 1.20)"
+    low = paper["mean"] - paper["ci95"] - 0.02  # above the silence-trained paper default's interval
+    edit_results(option, {"success_own": {"mean": low, "ci95": 0.05}})
+    assert messenger_p1() == f"keeps 1.20, own split {low:.2f} below the paper's {paper['mean']:.2f} ± {paper['ci95']:.2f})"
 
 
 def test_target_all_four_needs_every_environment_and_names_those_below_the_protocol(tmp_path):
@@ -222,19 +246,21 @@ def test_target_all_four_needs_every_environment_and_names_those_below_the_proto
 
     def verdict() -> str:
         tables._load.cache_clear()
-        row = next(r for r in tables.target_table() if r.startswith("| 0.7 | --train-voice pool_eval_voice.json |"))
+        row = next(r for r in tables.target_table() if r.startswith("| 0 | --train-voice pool_eval_voice.json |"))
         return row.split(" | ")[-1].rstrip(" |")
 
-    # ALFWorld, the one environment where this option misses (it keeps 0.78 and 0.81 at 5 x 100)
+    # ALFWorld, HomeGrid and Messenger miss with this option (they keep 0.72, 0.899 and 0.897)
     assert verdict() == "no"
-    alfworld = ("voice-alfworld-s0.7-trainvoice-stranger", "voice-alfworld-s0.7-trainvoice-p1-stranger")
-    for folder in alfworld:
-        edit_results(copy / folder, {"fraction": 1.0})
+    for env in ("alfworld", "homegrid", "messenger"):
+        for teacher in ("", "p1-"):
+            edit_results(copy / f"voice-{env}-trainvoice-{teacher}stranger", {"fraction": 1.0})
     assert verdict() == "meets"
-    for folder in alfworld:  # now no larger than the 5 x 20 runs of the same family
+    shutil.rmtree(copy / "voice-alfworld-e20-trainvoice-p1-stranger")  # the same family's 5 x 20 run
+    for folder in ("voice-alfworld-trainvoice-stranger", "voice-alfworld-trainvoice-p1-stranger"):
         edit_results(copy / folder, eval_episodes=20)
     assert verdict() == "meets, alfworld below 5 x 100"
-    shutil.rmtree(copy / "voice-metaworld-s0.7-trainvoice-p1-stranger")  # MetaWorld incomplete
+    shutil.rmtree(copy / "voice-metaworld-trainvoice-p1-stranger")  # MetaWorld incomplete
     assert verdict() == "not all run"
-    edit_results(copy / "voice-messenger-s0.7-trainvoice-stranger", {"fraction": 0.5})  # Messenger misses
+    edit_results(copy / "voice-homegrid-trainvoice-stranger", {"fraction": 0.5})  # HomeGrid misses
     assert verdict() == "no"
+
