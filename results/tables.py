@@ -306,10 +306,10 @@ def target_table() -> list[str]:
     """Issue 34's target for each training option and train silence, per environment: under the
     stranger, pool H+F keeps at least KEEP of its gain over no language at both teachers (where it
     has a clear gain), and its own-split success is not below the interval of the paper's training
-    (the same environment and teacher, no train silence: silence training is an option too, and one
-    that leans on language less keeps its gain more easily). From the voices_table folders, the largest
-    run of each; a cell says "meets", or what misses, or which teacher was not run; the last column
-    "meets" where every environment does, "no" where one misses, "not all run" otherwise."""
+    (the same environment and teacher, no train silence: silence training is an option too, and an
+    agent that leans on language less keeps its gain more easily). From the voices_table folders,
+    the largest run of each; a cell says "meets", or what misses, or which teacher was not run; the
+    last column "meets" where every environment does, "no" where one misses, "not all run" otherwise."""
     default = training_label({})
     runs: dict[tuple[str, float, str], dict[str, dict]] = {}
     for (_, teacher), voices in voice_families().items():
