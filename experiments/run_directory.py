@@ -114,7 +114,7 @@ class RunDirectory:
         evaluated = {t: self.spec.eval_task_set(t, not a.no_disturbances) for t in self.spec.eval_tasks}
         return {"eval_task_sets": evaluated, "train_silence": a.train_silence, "part_drop": a.part_drop,
                 "pad_language": a.pad_language, "readout": a.readout, "state_norm": a.state_norm,
-                "adapt_lr": a.adapt_lr,  # None: the preset's
+                "adapt_lr": a.adapt_lr, "train_steps": getattr(a, "train_steps", None),  # None: the preset's
                 **self.voice_protocol()}
 
     def voice_protocol(self) -> dict:

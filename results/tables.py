@@ -35,6 +35,9 @@ def _load(folder: Path):
     wall = total[0] if total else lines[1].removeprefix("wall ")
     # sweep.sh divides /usr/bin/time's maximum RSS (KiB) by 1,048,576: GiB, whatever the file says
     rss = re.sub(r" GB\b", " GiB", lines[2].removeprefix("peak RSS "))
+    steps = re.search(r"--train-steps (\d+)", lines[0])
+    if steps and "train_steps" not in results:  # results.json records it since 2026-12-24; before, the command line
+        results["train_steps"] = int(steps.group(1))
     return results, {"command": lines[0], "wall": wall, "rss": rss}
 
 
@@ -93,11 +96,13 @@ def rq1_table() -> list[str]:
 
 
 def training_options(results: dict) -> str:
-    """The new-voice training options a run used, as its command line names them ("" if none)."""
+    """The training options a run used beside the paper's setting (the new-voice options, a
+    --train-steps override), as its command line names them ("" if none)."""
     return ", ".join(name for name, on in (
         (f"--word-noise {results.get('word_noise')}", results.get("word_noise")),
         ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles")),
-        ("--train-voice " + " ".join(Path(v).name for v in results.get("train_voices") or []), results.get("train_voices"))) if on)
+        ("--train-voice " + " ".join(Path(v).name for v in results.get("train_voices") or []), results.get("train_voices")),
+        (f"--train-steps {results.get('train_steps')}", results.get("train_steps"))) if on)
 
 
 VOICE_FILES = {"pool_eval_voice.json": "first voice", "pool_eval_stranger.json": "stranger"}

@@ -239,6 +239,26 @@ def test_target_judges_a_silence_trained_option_against_the_paper_training_witho
     assert messenger_p1() == f"keeps 1.20, own split {low:.2f} below the paper's {paper['mean']:.2f} ± {paper['ci95']:.2f})"
 
 
+def test_a_train_steps_override_is_an_option_of_its_own(tmp_path):
+    """A run trained for other than the preset's steps is not the same option as one trained for
+    them: its command line's --train-steps (runs before results.json recorded it) or results.json's
+    train_steps gives it its own row of the target table."""
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    tables = load_tables(copy)
+    for teacher in ("", "p1-"):
+        folder = copy / f"voice-messenger-trainvoice-steps3000-{teacher}stranger"
+        shutil.copytree(copy / f"voice-messenger-trainvoice-{teacher}stranger", folder)
+        command = folder / "command.txt"
+        first, rest = command.read_text().split("\n", 1)
+        command.write_text(f"{first} --train-steps 3000\n{rest}")
+    edit_results(folder, train_steps=4000)  # results.json's own record wins over the command line
+    rows = [r.split(" | ")[1] for r in tables.target_table()[2:] if r.startswith("| 0 |")]
+    assert rows.count("--train-voice pool_eval_voice.json") == 1
+    assert "--train-voice pool_eval_voice.json, --train-steps 3000" in rows
+    assert "--train-voice pool_eval_voice.json, --train-steps 4000" in rows
+
+
 def test_target_all_four_needs_every_environment_and_names_those_below_the_protocol(tmp_path):
     copy = tmp_path / "results"
     shutil.copytree(ROOT / "results", copy, ignore=tables_only)
