@@ -15,6 +15,8 @@ import re
 import sys
 from pathlib import Path
 
+from experiments.presets import SIZES
+
 HERE = Path(__file__).parent
 ORDER = {"rq1": ("none", "template_h", "template_f", "template_hf", "pool_hf"), "rq2": ("none", "pool_h", "pool_f", "pool_hf")}
 LABELS = {"none": "no language", "template_h": "template H", "template_f": "template F",
@@ -102,7 +104,16 @@ def training_options(results: dict) -> str:
         (f"--word-noise {results.get('word_noise')}", results.get("word_noise")),
         ("--mix-parts", results.get("mix_parts")), ("--pool-styles", results.get("pool_styles")),
         ("--train-voice " + " ".join(Path(v).name for v in results.get("train_voices") or []), results.get("train_voices")),
-        (f"--train-steps {results.get('train_steps')}", results.get("train_steps"))) if on)
+        (steps_option(results), results.get("train_steps"))) if on)
+
+
+def steps_option(results: dict) -> str:
+    """A --train-steps override as a multiple of the preset's steps for that environment ("train
+    steps x2"), so that one option reads the same in every environment."""
+    steps, sizes = results.get("train_steps"), SIZES.get((results.get("preset"), results.get("env")))
+    if not steps:
+        return ""
+    return f"train steps x{steps / sizes.train_steps:.3g}" if sizes and sizes.train_steps else f"--train-steps {steps}"
 
 
 VOICE_FILES = {"pool_eval_voice.json": "first voice", "pool_eval_stranger.json": "stranger"}

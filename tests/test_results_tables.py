@@ -252,11 +252,12 @@ def test_a_train_steps_override_is_an_option_of_its_own(tmp_path):
         command = folder / "command.txt"
         first, rest = command.read_text().split("\n", 1)
         command.write_text(f"{first} --train-steps 3000\n{rest}")
-    edit_results(folder, train_steps=4000)  # results.json's own record wins over the command line
+    edit_results(folder, train_steps=4500)  # results.json's own record wins over the command line
     rows = [r.split(" | ")[1] for r in tables.target_table()[2:] if r.startswith("| 0 |")]
     assert rows.count("--train-voice pool_eval_voice.json") == 1
-    assert "--train-voice pool_eval_voice.json, --train-steps 3000" in rows
-    assert "--train-voice pool_eval_voice.json, --train-steps 4000" in rows
+    # as a multiple of the preset's steps (Messenger's medium: 1,500), the same in every environment
+    assert "--train-voice pool_eval_voice.json, train steps x2" in rows
+    assert "--train-voice pool_eval_voice.json, train steps x3" in rows
 
 
 def test_target_all_four_needs_every_environment_and_names_those_below_the_protocol(tmp_path):
