@@ -290,6 +290,13 @@ def voice_families() -> dict[tuple[str, str], dict[str, tuple[str, dict, dict]]]
     return families
 
 
+FIRST_SEEDS = (0, 1, 2, 3, 4)  # the training seeds of every run but the seeds table's reruns
+
+
+def first_seeds(results: dict) -> bool:
+    return tuple(results.get("seeds") or ()) == FIRST_SEEDS
+
+
 def voices_table() -> list[str]:
     """Pool H+F under its own test split, the first voice and the stranger, with the default
     teacher and with feedback at every step (p = 1), per environment, train silence and option
@@ -302,6 +309,8 @@ def voices_table() -> list[str]:
     for (family, teacher), voices in voice_families().items():
         names = [voices[v][0] for v in VOICE_FILES.values() if v in voices]
         name, rob, results = next(iter(voices.values()))
+        if not first_seeds(results):
+            continue  # a rerun with other training seeds: the seeds table has it
         none, pool = rob["none"]["success_own"], rob["pool_hf"]["success_own"]
         option = training_label(results)
         trained = {VOICE_FILES.get(Path(v).name) for v in results.get("train_voices") or []}
@@ -329,7 +338,7 @@ def target_table() -> list[str]:
     default = training_label({})
     runs: dict[tuple[str, float, str], dict[str, dict]] = {}
     for (_, teacher), voices in voice_families().items():
-        if "stranger" in voices:
+        if "stranger" in voices and first_seeds(voices["stranger"][2]):
             results = voices["stranger"][2]
             key = (results["env"], float(results.get("train_silence", 0)), training_label(results))
             best = runs.setdefault(key, {}).get(teacher)
@@ -377,6 +386,54 @@ def target_cell(found: dict[str, dict], paper: dict[str, dict]) -> tuple[str, st
         parts.append(f"{teacher}{'' if at_protocol(results) else f' [{size(results)}]'}: {text}")
     verdict = "misses" if missed else "meets" if len(found) == len(TEACHERS) else "incomplete"
     return verdict, f"{verdict} ({'; '.join(parts)})"
+
+
+def seeds_table() -> list[str]:
+    """Issue 34's target over more training seeds: where a voices_table family was rerun with other
+    seeds (``--seeds 5 6 7 8 9``), pool H+F under the stranger per seed set and over all of them
+    together (the per-seed successes pooled, the gains paired by seed), each held to the paper
+    training's own split over the same seeds and teacher, as target_table does."""
+    from experiments.rq1 import robustness
+
+    runs: dict[tuple, dict[tuple, tuple[str, dict]]] = {}
+    for (_, teacher), voices in voice_families().items():
+        if "stranger" in voices:
+            name, _, results = voices["stranger"]
+            key = (results["env"], float(results.get("train_silence", 0)), training_label(results), teacher)
+            runs.setdefault(key, {})[tuple(results["seeds"])] = (name, results)
+
+    def pooled(found: dict[tuple, tuple[str, dict]]) -> dict:
+        """The robustness entry of pool H+F over every seed set of ``found`` together."""
+        per_agent = lambda setting, wording: {"per_agent": [{"success": x} for _, (_, r) in sorted(found.items())
+                                                            for x in r["robustness"][setting][f"success_{wording}_per_seed"]]}
+        own, voice = ({s: per_agent(s, w) for s in ("none", "pool_hf")} for w in ("own", "voice"))
+        return robustness(own, voice)
+
+    default = training_label({})
+    out = ["| environment | train silence | option | teacher | seeds | no language, own split | pool H+F, own split "
+           "| pool H+F, stranger (kept) | paper training's pool H+F, own split | target | folder |", "|---" * 11 + "|"]
+    keys = sorted((k for k, sets in runs.items() if len(sets) > 1), key=lambda k: (k[0], k[2] != default, k[1], k[2], k[3]))
+    for env, silence, option, teacher in keys:
+        sets, paper = runs[(env, silence, option, teacher)], runs.get((env, 0.0, default, teacher), {})
+        groups = [{seeds: sets[seeds]} for seeds in sorted(sets)] + [sets]
+        for group in groups:
+            seeds = sorted(s for g in group for s in g)
+            rob = pooled(group)
+            base = {s: paper[s] for s in group if s in paper}
+            if len(base) == len(group):
+                base_own = pooled(base)["pool_hf"]["success_own"]
+                base_text = f"{base_own['mean']:.2f} ± {base_own['ci95']:.2f}"
+                lost = rob["pool_hf"]["success_own"]["mean"] < base_own["mean"] - base_own["ci95"]
+            else:
+                base_text, lost = "not run with these seeds", None
+            pool = rob["pool_hf"]
+            short = clear_gain(pool) and pool["fraction"] < KEEP
+            verdict = ("misses" if short or lost else "meets" if lost is not None else "no paper run to compare")
+            own = lambda r: f"{r['mean']:.2f} ± {r['ci95']:.2f}"
+            out.append(f"| {env} | {silence:g} | {option} | {teacher} | {seeds[0]}-{seeds[-1]} ({len(seeds)}) "
+                       f"| {own(rob['none']['success_own'])} | {own(pool['success_own'])} | {retention(pool)} | {base_text} "
+                       f"| {verdict} | {where(*(name for name, _ in group.values()))} |")
+    return out
 
 
 def difficulty_table() -> list[str]:
@@ -796,7 +853,7 @@ def headline_table() -> list[str]:
 
 TABLES = {
     "rq1": rq1_table, "voice": voice_table, "voice-settings": voice_settings_table, "options": options_table,
-    "voices": voices_table, "target": target_table,
+    "voices": voices_table, "target": target_table, "seeds": seeds_table,
     "rq2": rq2_table, "rq2-return": lambda: rq2_table("return"),
     "frequency": lambda: line_table("frequency", "p"), "corrupted": lambda: line_table("corrupted", "condition"),
     "aligned": aligned_table, "difficulty": difficulty_table, "hindsight": hindsight_table,

@@ -285,3 +285,39 @@ def test_target_all_four_needs_every_environment_and_names_those_below_the_proto
     edit_results(copy / "voice-homegrid-trainvoice-stranger", {"fraction": 0.5})  # HomeGrid misses
     assert verdict() == "no"
 
+
+
+def test_seeds_table_pools_a_rerun_with_other_seeds_and_keeps_it_out_of_the_other_tables(tmp_path):
+    """A voices family rerun with --seeds 5 6 7 8 9 gets a row per seed set and one over all ten
+    seeds, held to the paper training over the same seeds; the voices and target tables keep to the
+    first five seeds."""
+    copy = tmp_path / "results"
+    shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    tables = load_tables(copy)
+    before = tables.voices_table(), tables.target_table()
+    assert tables.seeds_table()[2:] == []  # nothing rerun yet
+    option = "voice-messenger-s0.1-trainvoice-wordnoise0.05-steps3000"
+    for family in (option, "voice-messenger"):
+        shutil.copytree(copy / f"{family}-p1-stranger", copy / f"{family}-seeds5-9-p1-stranger")
+        edit_results(copy / f"{family}-seeds5-9-p1-stranger", seeds=[5, 6, 7, 8, 9])
+    tables._load.cache_clear()
+    assert (tables.voices_table(), tables.target_table()) == before
+    rows = [r.split(" | ") for r in tables.seeds_table()[2:]]
+    # the paper training, then the option, each at p = 1: seeds 0-4, 5-9 (copies of 0-4), all ten
+    assert [(r[2] == "paper default (clean sentences)", r[4]) for r in rows] == [
+        (True, "0-4 (5)"), (True, "5-9 (5)"), (True, "0-9 (10)"), (False, "0-4 (5)"), (False, "5-9 (5)"), (False, "0-9 (10)")]
+    first, ten = rows[3], rows[5]
+    assert ten[6].split(" ± ")[0] == first[6].split(" ± ")[0]  # the same mean, over twice the seeds
+    assert float(ten[6].split(" ± ")[1]) < float(first[6].split(" ± ")[1])
+    assert ten[10].count("`") == 4
+    # 0.74 is within the paper training's 0.79 ± 0.08 over five seeds, not within its ± 0.04 over ten
+    assert [r[9] for r in rows[3:]] == ["meets", "meets", "misses"]
+    # a rerun that loses own-split success misses, on its own and in the ten seeds' row
+    edit_results(copy / f"{option}-seeds5-9-p1-stranger", {"success_own_per_seed": [0.3] * 5})
+    tables._load.cache_clear()
+    assert [r.split(" | ")[9] for r in tables.seeds_table()[5:]] == ["meets", "misses", "misses"]
+    shutil.rmtree(copy / "voice-messenger-seeds5-9-p1-stranger")  # the paper training not rerun
+    tables._load.cache_clear()
+    rows = tables.seeds_table()[2:]
+    assert len(rows) == 3  # the paper training has one seed set left: no row of its own
+    assert [r.split(" | ")[8:10] for r in rows[1:]] == [["not run with these seeds", "no paper run to compare"]] * 2
