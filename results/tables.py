@@ -89,7 +89,9 @@ def rq1_table() -> list[str]:
         runs = f"{first['runs']} x {first['episodes_per_run']}"
         best = max(rows.values(), key=lambda r: r["success_mean"])["setting"]
         cells = [("" if s not in rows else f"**{cell(rows[s])}**" if s == best else cell(rows[s])) for s in ORDER["rq1"]]
-        row = f"| {results['env']}{variant(results, info['command'])} | {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells)
+        options = training_options(results)
+        row = (f"| {results['env']}{variant(results, info['command'])}{f', {options}' if options else ''} "
+               f"| {results.get('train_silence', 0)} | {runs} | " + " | ".join(cells))
         if row in seen:  # a later command that reused this run's agents and evaluations (e.g. its --voice-pool rerun)
             continue
         seen.add(row)

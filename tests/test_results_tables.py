@@ -293,9 +293,11 @@ def test_seeds_table_pools_a_rerun_with_other_seeds_and_keeps_it_out_of_the_othe
     first five seeds."""
     copy = tmp_path / "results"
     shutil.copytree(ROOT / "results", copy, ignore=tables_only)
+    for rerun in copy.glob("voice-*-seeds*"):  # the committed reruns: this test makes its own
+        shutil.rmtree(rerun)
     tables = load_tables(copy)
     before = tables.voices_table(), tables.target_table()
-    assert tables.seeds_table()[2:] == []  # nothing rerun yet
+    assert tables.seeds_table()[2:] == []  # nothing rerun
     option = "voice-messenger-s0.1-trainvoice-wordnoise0.05-steps3000"
     for family in (option, "voice-messenger"):
         shutil.copytree(copy / f"{family}-p1-stranger", copy / f"{family}-seeds5-9-p1-stranger")
