@@ -11,6 +11,10 @@ them with the same online teacher on held-out episode seeds.
 that pool (``default``: ``envs/<env>/pool_eval_voice.json``, a different writer's voice) and
 reports the robustness fraction of each language setting: its gain in success over the
 no-language agent under the new voice, divided by the same gain under the pool's own test split.
+
+``--new-speaker-training`` trains the agents for a speaker nobody on the project wrote: train silence
+0.1, the first evaluation voice's sentences in the pool settings' training pool, word noise 0.05
+and twice the preset's train steps (evaluate them under ``envs/<env>/pool_eval_stranger.json``).
 """
 from __future__ import annotations
 
@@ -37,7 +41,12 @@ def parse(argv=None):
     p.add_argument("--voice-pool", default=None, metavar="FILE|default",
                    help="also evaluate every agent with feedback worded from this pool's test split (default: "
                         "envs/<env>/pool_eval_voice.json) and report each setting's robustness fraction")
+    p.add_argument("--new-speaker-training", action="store_true",
+                   help="train for a new speaker: --train-silence 0.1, --train-voice <the pool's first evaluation voice>, "
+                        "--word-noise 0.05 and twice the preset's train steps (results/README.md, 'A new speaker')")
     args = p.parse_args(argv)
+    if args.new_speaker_training:
+        new_speaker_training(args)
     check_common(args)
     from envs.pools import SETTINGS
 
@@ -51,6 +60,39 @@ def parse(argv=None):
             raise UsageError("--voice-pool measures gains over the no-language agent: --settings needs none "
                              "and at least one language setting")
     return args
+
+
+# --new-speaker-training: the one option that kept at least 0.9 of pool H+F's gain under a deliberately
+# different voice (the stranger), with the teacher's default and at every step, in all four environments
+# without losing own-split success (results/README.md, "A new speaker: the target, option by option").
+NEW_SPEAKER = {"train_silence": 0.1, "word_noise": 0.05, "steps_factor": 2}
+
+
+def new_speaker_training(args) -> None:
+    """Set --new-speaker-training's four training options on ``args``; refuse one given by hand too,
+    and an evaluation in the voice it trains on."""
+    from envs.registry import KNOWN_ENVS, get_spec
+    from envs.voice import default_eval_voice_path
+    from experiments.presets import PRESETS, SIZES
+    from ltdt_jax.config import PRESETS as MODEL_PRESETS
+
+    given = [flag for flag, on in (("--train-silence", args.train_silence), ("--word-noise", args.word_noise),
+                                   ("--train-voice", args.train_voice), ("--train-steps", args.train_steps is not None)) if on]
+    if given:
+        raise UsageError(f"--new-speaker-training sets {', '.join(given)} itself: leave {'it' if len(given) == 1 else 'them'} "
+                         "out, or drop --new-speaker-training and give all four options")
+    if args.env not in KNOWN_ENVS or args.preset not in PRESETS:
+        return  # check_common names the unknown one
+    sizes = SIZES[(args.preset, args.env)]
+    steps = sizes.train_steps or MODEL_PRESETS[sizes.model_preset]["train"]["num_steps"]
+    voice = default_eval_voice_path(args.pool or get_spec(args.env).pool_path)
+    if voice.is_relative_to(Path.cwd()):
+        voice = voice.relative_to(Path.cwd())  # as one would type it, into results.json
+    if args.voice_pool == "default" or (args.voice_pool and Path(args.voice_pool).resolve() == voice.resolve()):
+        raise UsageError(f"--new-speaker-training trains on {voice}, the first evaluation voice: evaluate with another, "
+                         f"e.g. --voice-pool {voice.with_name('pool_eval_stranger.json')}")
+    args.train_silence, args.word_noise = NEW_SPEAKER["train_silence"], NEW_SPEAKER["word_noise"]
+    args.train_voice, args.train_steps = [voice], NEW_SPEAKER["steps_factor"] * steps
 
 
 def voice_pool_path(args) -> Path:

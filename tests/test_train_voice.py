@@ -49,6 +49,28 @@ def test_a_train_voice_must_word_every_template(tmp_path, capsys):
     assert exit_.value.code == 2 and "--train-voice" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize("env, preset, steps", [("messenger", "medium", 3000), ("alfworld", "medium", 2000),
+                                                ("homegrid", "paper", 60_000)])
+def test_new_speaker_training_sets_its_four_options(tmp_path, env, preset, steps):
+    args = rq1.parse(["--env", env, "--preset", preset, "--run-dir", str(tmp_path / "run"), "--new-speaker-training",
+                      "--voice-pool", f"envs/{env}/pool_eval_stranger.json"])
+    assert (args.train_silence, args.word_noise, args.train_steps) == (0.1, 0.05, steps)  # twice the preset's
+    assert [v.resolve() for v in args.train_voice] == [default_eval_voice_path(get_spec(env).pool_path)]
+
+
+@pytest.mark.parametrize("flags, says", [
+    (["--word-noise", "0.1"], "--new-speaker-training sets --word-noise itself: leave it out"),
+    (["--train-steps", "10", "--train-silence", "0.5"], "sets --train-silence, --train-steps itself: leave them out"),
+    (["--voice-pool", "default"], "trains on envs/toy/pool_eval_voice.json, the first evaluation voice"),
+])
+def test_new_speaker_training_refuses_its_options_by_hand_and_its_own_voice(tmp_path, capsys, flags, says):
+    with pytest.raises(SystemExit) as exit_:
+        rq1.main(["--env", "toy", "--run-dir", str(tmp_path / "run"), "--new-speaker-training", *flags])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and says in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "run").exists()
+
+
 FAST = ["--no-progress", "--train-steps", "30", "--eval-episodes", "4", "--trajectories", "30", "--seeds", "0"]
 
 
