@@ -62,9 +62,9 @@ def parse(argv=None):
     return args
 
 
-# --new-speaker-training: the one option that kept at least 0.9 of pool H+F's gain under a deliberately
-# different voice (the stranger), with the teacher's default and at every step, in all four environments
-# without losing own-split success (results/README.md, "A new speaker: the target, option by option").
+# --new-speaker-training: of the options tried, the one that came closest to keeping 0.9 of pool H+F's gain
+# under a deliberately different voice (the stranger) without losing own-split success, with the default
+# teacher and at every step; what it keeps and costs: results/README.md, "A new speaker: the target".
 NEW_SPEAKER = {"train_silence": 0.1, "word_noise": 0.05, "steps_factor": 2}
 
 
