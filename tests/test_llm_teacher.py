@@ -53,11 +53,16 @@ class HostileHandler(http.server.BaseHTTPRequestHandler):
             server.counts[mode] = count = server.counts.get(mode, 0) + 1
             seen = server.prompts.setdefault(mode, {})  # this mode's distinct requests, numbered from 1
             prompt = seen.setdefault(body, len(seen) + 1)
+            # one request of a failing prompt fails: its first try and the teacher's 2 retries (rq1's
+            # default); the same prompt asked again at a later step is answered
+            failing = mode == "flaky" and prompt in server.fail_prompts and server.failed.get(prompt, 0) < 3
+            if failing:
+                server.failed[prompt] = server.failed.get(prompt, 0) + 1
         if mode == "silent" or (mode == "stops" and count > server.stop_after):
             server.release.wait(10.0)  # accepts, reads, never answers
             return
-        if mode == "flaky" and prompt in server.fail_prompts:
-            self.send_error(500, "boom")  # every retry of this request too; never the start-up check (1)
+        if failing:
+            self.send_error(500, "boom")  # never the start-up check (prompt 1)
             return
         if mode == "deep":  # the answer itself nests 50,000 levels
             payload = b'{"choices": ' + b"[" * 50_000 + b"]" * 50_000 + b"}"
@@ -83,7 +88,7 @@ def hostile():
     httpd = http.server.ThreadingHTTPServer(("127.0.0.1", 0), HostileHandler)
     httpd.daemon_threads = True
     httpd.lock, httpd.counts, httpd.prompts, httpd.release = threading.Lock(), {}, {}, threading.Event()
-    httpd.stop_after, httpd.fail_prompts = 0, set()
+    httpd.stop_after, httpd.fail_prompts, httpd.failed = 0, set(), {}
     threading.Thread(target=httpd.serve_forever, daemon=True).start()
     yield httpd
     httpd.release.set()
@@ -278,8 +283,8 @@ def test_an_evaluation_with_failed_requests_is_not_kept_and_a_rerun_asks_again(f
 
     run_dir = copy_run(finished_run, tmp_path)
     argv = run_args(run_dir, url_of(hostile, "flaky"), "--llm-cache", str(tmp_path / "replies.sqlite"))
-    # one distinct request fails (of about 50, how many depends on the agent's moves), below the 5%
-    # that stops a run; every 30th, as before, made 4 of 63 fail on one CI run
+    # one request fails (of about 50, how many depends on the agent's moves), below the 5% that stops
+    # a run; failing every later ask of the same prompt too made 4 of 63 fail on one CI run
     hostile.fail_prompts = {30}
     rq1.run(argv)
     failed = json.loads((run_dir / "results.json").read_text())["rows"][0]["teacher_failed_requests"]
